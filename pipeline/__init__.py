@@ -1,0 +1,1 @@
+"""pipeline: the GAT-Grasp runtime (pointing → retrieval → transfer → rotation mapping → grasp → robot)."""

@@ -1,0 +1,9 @@
+"""The runtime's verbs on the ``membank`` command line (registered through the ``membank.commands`` entry point)."""
+
+from __future__ import annotations
+
+import typer
+
+
+def register(app: typer.Typer) -> None:
+    """Add the runtime's verbs to ``app``."""
