@@ -1,0 +1,253 @@
+"""Pointing gesture → target region (paper §III-A).
+
+The index finger's keypoints (with the wrist as the ray's origin) are fitted with a RANSAC 3D line; the
+ray ``r(t) = o + t·d`` is followed into the scene and the first depth-map point within ε of it, beyond the
+fingertip, is the target ``p*`` with pixel ``u*``. A square region of interest centred on ``u*`` is the
+target crop ``I^T`` the rest of the runtime works on.
+
+Frames: camera frame (OpenCV, metres); pixels (u, v) as in :mod:`membank.camera`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from itertools import combinations
+
+import numpy as np
+
+from membank.camera import Intrinsics, depth_to_points
+from membank.hand import INDEX_DIP, INDEX_MCP, INDEX_PIP, INDEX_TIP, JOINT_NAMES, WRIST
+from pipeline.observation import HandPose, Observation
+
+# Wrist first, tip last: the chain order fixes the ray's origin (proximal end) and its sign (towards the tip).
+POINTING_JOINTS: tuple[int, ...] = (WRIST, INDEX_MCP, INDEX_PIP, INDEX_DIP, INDEX_TIP)
+
+
+class PointingError(ValueError):
+    """The pointing gesture does not define a target: no hand, a degenerate finger, or a ray that hits nothing."""
+
+
+@dataclass(frozen=True)
+class PointingConfig:
+    """Knobs of :func:`locate_target` (metres unless said otherwise).
+
+    Attributes:
+        joints: keypoints fitted by the line, proximal → distal.
+        inlier_threshold: a keypoint further than this from a RANSAC line is an outlier.
+        min_inliers: fewer inliers than this means the finger is too bent (or too noisy) to point.
+        min_length: the inliers' extent along the ray; shorter means the finger is too short to aim.
+        epsilon: ε of the paper: depth points closer than this to the ray are hits.
+        near_margin: hits closer than this beyond the fingertip are ignored (the finger's own surface).
+        max_range: hits further than this from the fingertip are ignored (outside the workspace).
+        min_hits: a surface needs this many hits within ε along the ray (one flying pixel is not a surface).
+        roi_size: side of the square ROI in pixels; None = derived from ``roi_extent`` at the target's depth.
+        roi_extent: side of the ROI in metres at the target depth, used when ``roi_size`` is None.
+    """
+
+    joints: tuple[int, ...] = POINTING_JOINTS
+    inlier_threshold: float = 0.012
+    min_inliers: int = 4
+    min_length: float = 0.06
+    epsilon: float = 0.01
+    near_margin: float = 0.02
+    max_range: float = 2.0
+    min_hits: int = 3
+    roi_size: int | None = None
+    roi_extent: float = 0.30
+
+    def __post_init__(self) -> None:
+        if len(self.joints) < 2 or not 2 <= self.min_inliers <= len(self.joints):
+            raise ValueError(f"need ≥ 2 joints and 2 ≤ min_inliers ≤ {len(self.joints)}, got {self}")
+        if self.roi_size is not None and self.roi_size < 8:
+            raise ValueError(f"roi_size must be at least 8 pixels, got {self.roi_size}")
+
+
+@dataclass
+class PointingResult:
+    """Where a pointing gesture points.
+
+    Attributes:
+        pixel: ``(2,)`` float u* in the observation image.
+        point: ``(3,)`` p*, camera frame, metres (a depth-map point).
+        origin: ``(3,)`` ray origin (the wrist end of the fitted line), camera frame.
+        direction: ``(3,)`` unit ray direction, towards the fingertip and beyond.
+        inliers: ``(n,)`` bool over ``config.joints``: which keypoints the line kept.
+        roi_box: ``(x0, y0, x1, y1)`` int square crop box in image pixels (may extend past the image).
+        roi_intrinsics: intrinsics of the crop ``image[y0:y1, x0:x1]`` (padded where it leaves the image).
+        distance: ``t`` of p* along the ray from the origin, metres.
+    """
+
+    pixel: np.ndarray
+    point: np.ndarray
+    origin: np.ndarray
+    direction: np.ndarray
+    inliers: np.ndarray
+    roi_box: tuple[int, int, int, int]
+    roi_intrinsics: Intrinsics
+    distance: float
+
+
+def locate_target(
+    pointing: HandPose | None, observation: Observation, config: PointingConfig | None = None
+) -> PointingResult:
+    """Target region of a pointing gesture: ray fit, depth-map intersection, ROI.
+
+    Raises:
+        PointingError: no hand; a finger too short or too bent to define a direction; a ray that hits no
+            surface within ``config.max_range`` of the fingertip.
+    """
+    config = config or PointingConfig()
+    if pointing is None:
+        raise PointingError("no pointing hand: the detector found no hand in the pointing image")
+    origin, direction, inliers = fit_pointing_ray(pointing.keypoints_3d, config)
+    tip = pointing.keypoints_3d[config.joints[-1]]
+    t_tip = float((tip - origin) @ direction)
+    point, distance = intersect_depth(origin, direction, observation, t_tip, config)
+    pixel = observation.intrinsics.project(point)
+    roi_box = roi_box_at(pixel, point[2], observation.intrinsics, config)
+    return PointingResult(
+        pixel=pixel,
+        point=point,
+        origin=origin,
+        direction=direction,
+        inliers=inliers,
+        roi_box=roi_box,
+        roi_intrinsics=observation.intrinsics.crop(*roi_box),
+        distance=distance,
+    )
+
+
+def fit_pointing_ray(
+    keypoints_3d: np.ndarray, config: PointingConfig | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """RANSAC line through the pointing joints.
+
+    Every pair of joints is a hypothesis (with five joints that is all ten, so the search is exhaustive);
+    the pair with most inliers (ties: smaller residual) wins and the line is refitted to its inliers by
+    least squares (principal axis).
+
+    Args:
+        keypoints_3d: ``(21, 3)`` camera frame, metres.
+
+    Returns:
+        origin ``(3,)`` (the most proximal inlier projected onto the line), direction ``(3,)`` unit,
+        pointing from the proximal towards the distal joints, and inliers ``(n,)`` bool over ``config.joints``.
+
+    Raises:
+        PointingError: too few joints on one line (finger bent), or the inliers span less than
+            ``config.min_length`` (finger too short or folded).
+    """
+    config = config or PointingConfig()
+    pts = np.asarray(keypoints_3d, dtype=np.float64)[list(config.joints)]
+    if not np.isfinite(pts).all():
+        raise PointingError("pointing keypoints are not finite")
+    best: tuple[int, float, np.ndarray] | None = None
+    for i, j in combinations(range(len(pts)), 2):
+        axis = pts[j] - pts[i]
+        norm = np.linalg.norm(axis)
+        if norm < 1e-6:
+            continue
+        dist = _line_distance(pts, pts[i], axis / norm)
+        mask = dist < config.inlier_threshold
+        key = (int(mask.sum()), -float(dist[mask].sum()))
+        if best is None or key > (best[0], best[1]):
+            best = (*key, mask)
+    if best is None or best[0] < config.min_inliers:
+        found = 0 if best is None else best[0]
+        raise PointingError(
+            f"finger too bent to point: only {found} of {len(pts)} pointing keypoints lie on one line "
+            f"(within {config.inlier_threshold * 100:.1f} cm; need {config.min_inliers})"
+        )
+    inliers = best[2]
+    on_line = pts[inliers]
+    centre = on_line.mean(axis=0)
+    direction = np.linalg.svd(on_line - centre)[2][0]
+    order = np.nonzero(inliers)[0]
+    # Chain order fixes the sign: the distal inlier lies further along the ray than the proximal one.
+    if (on_line[-1] - on_line[0]) @ direction < 0:
+        direction = -direction
+    t = (on_line - centre) @ direction
+    length = float(t.max() - t.min())
+    if length < config.min_length:
+        names = ", ".join(JOINT_NAMES[config.joints[k]] for k in order)
+        raise PointingError(
+            f"finger too short to point: inliers ({names}) span {length * 100:.1f} cm "
+            f"< {config.min_length * 100:.1f} cm"
+        )
+    origin = centre + t[0] * direction
+    return origin, direction, inliers
+
+
+def intersect_depth(
+    origin: np.ndarray, direction: np.ndarray, observation: Observation, t_start: float,
+    config: PointingConfig | None = None,
+) -> tuple[np.ndarray, float]:
+    """First depth-map surface the ray meets beyond ``t_start`` (the fingertip's ``t``).
+
+    Hits are depth points within ε of the ray with ``t`` in ``[t_start + near_margin, t_start + max_range]``.
+    Sorted along the ray, hits split into surfaces wherever consecutive ``t`` differ by more than ε; the
+    first surface with ``config.min_hits`` hits is the one pointed at, and its hit nearest the ray is p*
+    (on a dense depth map that is within about a pixel's footprint of the exact ray–surface crossing).
+
+    Returns:
+        p* ``(3,)`` camera frame metres, and its ``t`` along the ray.
+
+    Raises:
+        PointingError: when no surface is hit.
+    """
+    config = config or PointingConfig()
+    points = depth_to_points(observation.depth, observation.intrinsics, organised=False)
+    rel = points - origin
+    t = rel @ direction
+    lo, hi = t_start + config.near_margin, t_start + config.max_range
+    window = (t > lo) & (t < hi)
+    dist = np.linalg.norm(rel[window] - np.outer(t[window], direction), axis=1)
+    near = dist < config.epsilon
+    hits, hit_t, hit_d = points[window][near], t[window][near], dist[near]
+    if len(hits) >= config.min_hits:
+        order = np.argsort(hit_t, kind="stable")
+        hits, hit_t, hit_d = hits[order], hit_t[order], hit_d[order]
+        breaks = np.nonzero(np.diff(hit_t) > config.epsilon)[0] + 1
+        for group in np.split(np.arange(len(hits)), breaks):
+            if len(group) >= config.min_hits:
+                k = group[np.argmin(hit_d[group])]
+                return hits[k], float(hit_t[k])
+    raise PointingError(
+        f"the pointing ray hits nothing: no surface within ε = {config.epsilon * 100:.1f} cm of the ray "
+        f"between {config.near_margin:.2f} m and {config.max_range:.2f} m beyond the fingertip "
+        f"({len(points)} depth points checked, {len(hits)} near the ray)"
+    )
+
+
+def roi_box_at(
+    pixel: np.ndarray, depth: float, intrinsics: Intrinsics, config: PointingConfig | None = None
+) -> tuple[int, int, int, int]:
+    """Square crop box ``(x0, y0, x1, y1)`` centred on ``pixel``; may extend past the image."""
+    config = config or PointingConfig()
+    if config.roi_size is not None:
+        side = config.roi_size
+    else:
+        side = max(8, round(config.roi_extent * 0.5 * (intrinsics.fx + intrinsics.fy) / max(depth, 1e-3)))
+    x0 = round(float(pixel[0]) - side / 2)
+    y0 = round(float(pixel[1]) - side / 2)
+    return x0, y0, x0 + side, y0 + side
+
+
+def crop_with_padding(image: np.ndarray, box: tuple[int, int, int, int], fill: int | float = 0) -> np.ndarray:
+    """``image[y0:y1, x0:x1]`` for a box that may leave the image; the outside is ``fill``.
+
+    Args:
+        image: ``(H, W)`` or ``(H, W, C)``.
+    """
+    x0, y0, x1, y1 = box
+    h, w = image.shape[:2]
+    out = np.full((y1 - y0, x1 - x0, *image.shape[2:]), fill, dtype=image.dtype)
+    sx0, sy0, sx1, sy1 = max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
+    if sx1 > sx0 and sy1 > sy0:
+        out[sy0 - y0 : sy1 - y0, sx0 - x0 : sx1 - x0] = image[sy0:sy1, sx0:sx1]
+    return out
+
+
+def _line_distance(points: np.ndarray, anchor: np.ndarray, unit: np.ndarray) -> np.ndarray:
+    rel = points - anchor
+    return np.linalg.norm(rel - np.outer(rel @ unit, unit), axis=1)

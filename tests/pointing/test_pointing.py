@@ -1,0 +1,145 @@
+import numpy as np
+import pytest
+from pointing_scenes import INTRINSICS, Scene, finger_spheres, observation, pointing_hand, true_hit
+
+from membank.hand import FINGERS, INDEX_DIP, INDEX_MCP, INDEX_PIP, INDEX_TIP, WRIST
+from pipeline.observation import HandPose
+from pipeline.pointing import (
+    POINTING_JOINTS,
+    PointingConfig,
+    PointingError,
+    crop_with_padding,
+    fit_pointing_ray,
+    locate_target,
+)
+
+BOX = (np.array([-0.05, 0.05, 0.65]), np.array([0.05, 0.2, 0.75]))
+BOX2 = (np.array([-0.25, 0.10, 0.70]), np.array([-0.15, 0.22, 0.80]))
+SCENE = Scene(boxes=[BOX, BOX2])
+
+
+def _pointing(wrist, target):
+    d = np.asarray(target, float) - wrist
+    d /= np.linalg.norm(d)
+    return pointing_hand(np.asarray(wrist, float), d), d
+
+
+def _hand(kp):
+    return HandPose(INTRINSICS.project(kp), kp, "right")
+
+
+@pytest.fixture(scope="module")
+def scene_obs():
+    # The finger itself is in the depth map, as it is in a real capture.
+    kp, _ = _pointing([0.12, 0.0, 0.35], [0.0, 0.1, 0.65])
+    return observation(SCENE, finger_spheres(kp, (WRIST, *FINGERS["index"])))
+
+
+@pytest.mark.parametrize(
+    ("wrist", "target"),
+    [([0.12, 0.0, 0.35], [0.0, 0.1, 0.65]),  # box front face
+     ([0.12, 0.0, 0.35], [-0.2, 0.12, 0.72]),  # second box
+     ([0.10, -0.05, 0.30], [0.15, 0.3, 0.9])],  # table plane, oblique
+)
+def test_outliers_on_a_fifth_of_the_finger_keypoints(scene_obs, wrist, target):
+    rng = np.random.default_rng(0)
+    kp, d = _pointing(wrist, target)
+    hit = true_hit(SCENE, np.asarray(wrist, float), d)
+    for joint in POINTING_JOINTS:  # 1 of 5 pointing keypoints = 20 %, every position in turn
+        noisy = kp + rng.normal(0, 0.0005, kp.shape)
+        off = rng.normal(size=3)
+        noisy[joint] += off / np.linalg.norm(off) * rng.uniform(0.03, 0.08)
+        res = locate_target(_hand(noisy), scene_obs)
+        assert np.linalg.norm(res.point - hit) < 0.01, (joint, res.point, hit)
+        assert not res.inliers[POINTING_JOINTS.index(joint)]
+        assert res.inliers.sum() == 4
+
+
+def test_without_ransac_the_outlier_would_break_it():
+    kp, d = _pointing([0.12, 0.0, 0.35], [0.0, 0.1, 0.65])
+    noisy = kp.copy()
+    noisy[INDEX_TIP] += np.array([0.0, 0.05, 0.0])
+    pts = noisy[list(POINTING_JOINTS)]
+    naive = np.linalg.svd(pts - pts.mean(0))[2][0]
+    _, robust, _ = fit_pointing_ray(noisy)
+    assert np.degrees(np.arccos(abs(naive @ d))) > 5
+    assert np.degrees(np.arccos(robust @ d)) < 0.1
+
+
+def test_result_fields(scene_obs):
+    kp, d = _pointing([0.12, 0.0, 0.35], [0.0, 0.1, 0.65])
+    res = locate_target(_hand(kp), scene_obs, PointingConfig(roi_size=96))
+    assert np.allclose(res.origin, kp[WRIST], atol=1e-9)
+    assert np.allclose(res.direction, d, atol=1e-9)
+    assert np.allclose(INTRINSICS.project(res.point), res.pixel)
+    assert abs(scene_obs.depth[round(res.pixel[1]), round(res.pixel[0])] - res.point[2]) < 1e-3
+    x0, y0, x1, y1 = res.roi_box
+    assert x1 - x0 == y1 - y0 == 96
+    assert abs((x0 + x1) / 2 - res.pixel[0]) <= 1 and abs((y0 + y1) / 2 - res.pixel[1]) <= 1
+    # The crop's intrinsics project p* to the same place inside the crop.
+    assert np.allclose(res.roi_intrinsics.project(res.point), res.pixel - [x0, y0])
+    assert res.roi_intrinsics.size == (96, 96)
+    assert res.distance == pytest.approx(np.linalg.norm(res.point - res.origin), abs=0.01)
+
+
+def test_roi_from_metric_extent(scene_obs):
+    kp, _ = _pointing([0.12, 0.0, 0.35], [0.0, 0.1, 0.65])
+    res = locate_target(_hand(kp), scene_obs, PointingConfig(roi_extent=0.2))
+    side = res.roi_box[2] - res.roi_box[0]
+    assert side == round(0.2 * 300 / res.point[2])
+
+
+def test_ray_that_misses_is_a_clear_error(scene_obs):
+    kp, _ = _pointing([0.12, 0.0, 0.35], [0.6, -0.6, 0.5])  # up and away, over the table
+    with pytest.raises(PointingError, match="hits nothing"):
+        locate_target(_hand(kp), scene_obs)
+
+
+def test_target_beyond_range_is_a_miss(scene_obs):
+    kp, _ = _pointing([0.12, 0.0, 0.35], [0.0, 0.1, 0.65])
+    with pytest.raises(PointingError, match="hits nothing"):
+        locate_target(_hand(kp), scene_obs, PointingConfig(max_range=0.1))
+
+
+def test_finger_surface_is_not_the_target(scene_obs):
+    # Without the margin beyond the fingertip, the finger's own depth points would be "hit" first.
+    kp, d = _pointing([0.12, 0.0, 0.35], [0.0, 0.1, 0.65])
+    res = locate_target(_hand(kp), scene_obs)
+    assert res.point[2] > 0.6
+
+
+def test_no_hand_is_a_clear_error(scene_obs):
+    with pytest.raises(PointingError, match="no pointing hand"):
+        locate_target(None, scene_obs)
+
+
+def test_bent_finger_is_a_clear_error(scene_obs):
+    kp, d = _pointing([0.12, 0.0, 0.35], [0.0, 0.1, 0.65])
+    curled = kp.copy()
+    down = np.array([0.0, 1.0, 0.0])
+    curled[INDEX_DIP] = curled[INDEX_PIP] + 0.025 * down
+    curled[INDEX_TIP] = curled[INDEX_DIP] + 0.02 * (down - d) / np.linalg.norm(down - d)
+    with pytest.raises(PointingError, match="too bent"):
+        locate_target(_hand(curled), scene_obs)
+
+
+def test_short_finger_is_a_clear_error(scene_obs):
+    kp, d = _pointing([0.12, 0.0, 0.35], [0.0, 0.1, 0.65])
+    short = kp.copy()
+    for j, s in zip((INDEX_MCP, INDEX_PIP, INDEX_DIP, INDEX_TIP), (0.01, 0.02, 0.03, 0.04), strict=True):
+        short[j] = kp[WRIST] + s * d
+    with pytest.raises(PointingError, match="too short"):
+        locate_target(_hand(short), scene_obs)
+
+
+def test_pointing_error_is_a_value_error():
+    assert issubclass(PointingError, ValueError)
+
+
+def test_crop_with_padding():
+    img = np.arange(5 * 6 * 3, dtype=np.uint8).reshape(5, 6, 3)
+    out = crop_with_padding(img, (-2, 3, 4, 7), fill=9)
+    assert out.shape == (4, 6, 3)
+    assert (out[:2, 2:] == img[3:5, 0:4]).all()
+    assert (out[:, :2] == 9).all() and (out[2:] == 9).all()
+    assert crop_with_padding(img[..., 0], (10, 10, 12, 12)).shape == (2, 2)
