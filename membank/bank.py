@@ -1,0 +1,392 @@
+"""The bank on disk: create/open, atomic shard appends, the manifest, and the DuckDB views.
+
+Layout (path templates below)::
+
+    BANK/
+      manifest.json                  written last on every append: schema version, counts, run history
+      triplets/part-<run>-<n>.parquet  one shard per append (temp file, fsync, rename: never half-written)
+      embeddings/<model>/*.parquet   triplet_id + vector, one folder per feature model (view embeddings_<model>)
+      curation/*.parquet             append-only curation log (view curation)
+      runs/<run-id>/                 ingest job state (membank.ingest.jobs)
+
+The Parquet shards are the truth; ``manifest.json`` is a summary rewritten after each shard is in place.
+A crash between the two leaves a complete shard and a stale manifest, which the next append repairs
+(counts are recomputed from the shards). There is one writer at a time (an advisory lock file).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as dt
+import fcntl
+import json
+import os
+import re
+import uuid
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from membank import schema
+
+MANIFEST_FILE = "manifest.json"
+TRIPLETS_DIR = "triplets"
+SHARD_TEMPLATE = "part-{run_id}-{index:05d}.parquet"
+SHARD_GLOB = "part-*.parquet"
+EMBEDDINGS_DIR = "embeddings"
+CURATION_DIR = "curation"
+RUNS_DIR = "runs"
+LOCK_FILE = ".lock"
+BANK_FORMAT = "membank"
+
+CURATION_SCHEMA = pa.schema(
+    [
+        pa.field("triplet_id", pa.string()),
+        pa.field("action", pa.string()),
+        pa.field("field", pa.string()),
+        pa.field("value", pa.string()),
+        pa.field("reason", pa.string()),
+        pa.field("time", pa.timestamp("us", tz="UTC")),
+        pa.field("author", pa.string()),
+    ]
+)
+
+_SAFE_RUN_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
+
+
+class BankError(ValueError):
+    """A path that is not a bank, or a bank that cannot be written as asked."""
+
+
+@dataclass(frozen=True)
+class AppendResult:
+    """What one :meth:`Bank.append` did."""
+
+    appended: int
+    skipped: int
+    shard: Path | None
+
+
+class Bank:
+    """An affordance memory bank folder. Use :meth:`create` or :meth:`open`."""
+
+    def __init__(self, root: Path, manifest: dict) -> None:
+        self.root = root
+        self.manifest = manifest
+        self._ids: set[str] | None = None
+
+    # ------------------------------------------------------------------ opening
+    @classmethod
+    def create(cls, path: str | os.PathLike, exist_ok: bool = False) -> Bank:
+        """Create an empty bank at ``path`` (an empty or missing folder); ``exist_ok`` opens an existing bank."""
+        root = Path(path)
+        if (root / MANIFEST_FILE).exists():
+            if exist_ok:
+                return cls.open(root)
+            raise BankError(f"{root} is already a bank")
+        if root.exists() and (not root.is_dir() or any(root.iterdir())):
+            raise BankError(f"{root} exists and is not an empty folder; refusing to create a bank there")
+        (root / TRIPLETS_DIR).mkdir(parents=True, exist_ok=True)
+        now = _now()
+        manifest = {
+            "format": BANK_FORMAT,
+            "schema_version": schema.SCHEMA_VERSION,
+            "created": now,
+            "updated": now,
+            "counts": {"triplets": 0, "shards": 0},
+            "sources": {},
+            "runs": [],
+        }
+        _write_json_atomic(root / MANIFEST_FILE, manifest)
+        return cls(root, manifest)
+
+    @classmethod
+    def open(cls, path: str | os.PathLike) -> Bank:
+        """Open an existing bank, or raise :class:`BankError` naming what is wrong."""
+        root = Path(path)
+        manifest_path = root / MANIFEST_FILE
+        if not root.is_dir():
+            raise BankError(f"{root} is not a bank: no such folder")
+        if not manifest_path.is_file():
+            raise BankError(f"{root} is not a bank: {MANIFEST_FILE} is missing")
+        try:
+            manifest = json.loads(manifest_path.read_text())
+        except json.JSONDecodeError as exc:
+            raise BankError(f"{manifest_path} is not valid JSON: {exc}") from exc
+        if not isinstance(manifest, dict) or manifest.get("format") != BANK_FORMAT:
+            raise BankError(f"{manifest_path} is not a membank manifest (format != '{BANK_FORMAT}')")
+        major = str(manifest.get("schema_version", "")).split(".")[0]
+        if major != schema.SCHEMA_VERSION.split(".")[0]:
+            raise BankError(
+                f"{root} has schema version {manifest.get('schema_version')}, this membank reads "
+                f"{schema.SCHEMA_VERSION}"
+            )
+        return cls(root, manifest)
+
+    # ------------------------------------------------------------------ paths
+    @property
+    def triplets_dir(self) -> Path:
+        return self.root / TRIPLETS_DIR
+
+    @property
+    def runs_dir(self) -> Path:
+        return self.root / RUNS_DIR
+
+    def shards(self) -> list[Path]:
+        """Committed triplet shards, sorted by name (temp files never match)."""
+        return sorted(self.triplets_dir.glob(SHARD_GLOB))
+
+    def run_dir(self, run_id: str) -> Path:
+        """``BANK/runs/<run_id>/`` (created)."""
+        _check_run_id(run_id)
+        path = self.runs_dir / run_id
+        path.mkdir(parents=True, exist_ok=True)
+        return path
+
+    # ------------------------------------------------------------------ writing
+    def triplet_ids(self) -> set[str]:
+        """Every triplet_id already in the bank (cached after the first call)."""
+        if self._ids is None:
+            ids: set[str] = set()
+            for shard in self.shards():
+                ids.update(pq.read_table(shard, columns=["triplet_id"]).column("triplet_id").to_pylist())
+            self._ids = ids
+        return self._ids
+
+    def append(self, table: pa.Table, run_id: str) -> AppendResult:
+        """Append the rows of ``table`` whose triplet_id is new, as one atomic shard, then update the manifest.
+
+        ``table`` is validated against :data:`membank.schema.TRIPLET_SCHEMA` first (``ValueError`` names
+        the problem; nothing is written then). Rows already in the bank are skipped, so re-running the
+        same clips adds nothing.
+        """
+        _check_run_id(run_id)
+        table = schema.validate_table(table)
+        with self._locked():
+            self._ids = None  # another writer may have appended since we last looked
+            existing = self.triplet_ids()
+            ids = table.column("triplet_id").to_pylist()
+            keep = [tid not in existing for tid in ids]
+            new = table.filter(pa.array(keep, pa.bool_())) if not all(keep) else table
+            skipped = table.num_rows - new.num_rows
+            shard = None
+            if new.num_rows:
+                shard = self._write_shard(new, run_id)
+                existing.update(new.column("triplet_id").to_pylist())
+            self._record(run_id, appended=new, skipped=skipped, shard=shard)
+        return AppendResult(new.num_rows, skipped, shard)
+
+    def record_run(self, run_id: str, **info: object) -> None:
+        """Merge ``info`` (JSON-able) into the manifest's history entry of ``run_id`` and rewrite the manifest."""
+        _check_run_id(run_id)
+        with self._locked():
+            self._record(run_id, info=info)
+
+    def _write_shard(self, table: pa.Table, run_id: str) -> Path:
+        self.triplets_dir.mkdir(parents=True, exist_ok=True)
+        index = 0
+        while (self.triplets_dir / SHARD_TEMPLATE.format(run_id=run_id, index=index)).exists():
+            index += 1
+        final = self.triplets_dir / SHARD_TEMPLATE.format(run_id=run_id, index=index)
+        tmp = self.triplets_dir / f".tmp-{uuid.uuid4().hex}.parquet"
+        try:
+            pq.write_table(table, tmp, compression="zstd")
+            _fsync_file(tmp)
+            os.replace(tmp, final)
+            _fsync_dir(self.triplets_dir)
+        finally:
+            tmp.unlink(missing_ok=True)
+        return final
+
+    def _record(
+        self, run_id: str, appended: pa.Table | None = None, skipped: int = 0, shard: Path | None = None,
+        info: dict | None = None,
+    ) -> None:
+        manifest = self._reread_manifest()
+        runs = manifest.setdefault("runs", [])
+        entry = next((r for r in runs if r.get("run_id") == run_id), None)
+        if entry is None:
+            entry = {"run_id": run_id, "started": _now(), "appended": 0, "skipped": 0, "shards": []}
+            runs.append(entry)
+        n_new = appended.num_rows if appended is not None else 0
+        entry["appended"] = int(entry.get("appended", 0)) + n_new
+        entry["skipped"] = int(entry.get("skipped", 0)) + skipped
+        if shard is not None:
+            entry.setdefault("shards", []).append(shard.name)
+        entry["updated"] = _now()
+        entry.update(info or {})
+        counts = manifest.get("counts", {})
+        n_shards = len(self.shards())
+        if counts.get("shards", -1) + (shard is not None) == n_shards and appended is not None:
+            # The manifest was current before this shard: count the new rows only.
+            sources = dict(manifest.get("sources", {}))
+            for value, n in zip(*_value_counts(appended.column("source")), strict=True):
+                sources[value] = sources.get(value, 0) + n
+            counts = {"triplets": int(counts.get("triplets", 0)) + n_new, "shards": n_shards}
+        elif counts.get("shards", -1) == n_shards:
+            sources = dict(manifest.get("sources", {}))
+        else:
+            # A crash left a shard the manifest never heard of: recount from the shards, the truth.
+            counts, sources = self._count()
+        manifest["counts"] = counts
+        manifest["sources"] = sources
+        manifest["updated"] = _now()
+        _write_json_atomic(self.root / MANIFEST_FILE, manifest)
+        self.manifest = manifest
+
+    def _reread_manifest(self) -> dict:
+        try:
+            return json.loads((self.root / MANIFEST_FILE).read_text())
+        except (OSError, json.JSONDecodeError):
+            return dict(self.manifest)
+
+    def _count(self) -> tuple[dict, dict]:
+        shards = self.shards()
+        sources: dict[str, int] = {}
+        total = 0
+        for shard in shards:
+            col = pq.read_table(shard, columns=["source"]).column("source")
+            total += len(col)
+            for value, n in zip(*_value_counts(col), strict=True):
+                sources[value] = sources.get(value, 0) + n
+        return {"triplets": total, "shards": len(shards)}, sources
+
+    @contextlib.contextmanager
+    def _locked(self) -> Iterator[None]:
+        with open(self.root / LOCK_FILE, "a+") as fh:
+            fcntl.flock(fh, fcntl.LOCK_EX)
+            try:
+                yield
+            finally:
+                fcntl.flock(fh, fcntl.LOCK_UN)
+
+    # ------------------------------------------------------------------ reading
+    def read_triplets(self, columns: list[str] | None = None) -> pa.Table:
+        """All triplet rows (no curation applied) as one Arrow table."""
+        shards = self.shards()
+        if not shards:
+            table = schema.empty_table()
+            return table.select(columns) if columns else table
+        return pa.concat_tables(
+            [pq.read_table(s, columns=columns) for s in shards], promote_options="permissive"
+        )
+
+    def embedding_models(self) -> list[str]:
+        """Names of the folders under ``BANK/embeddings/`` that hold at least one Parquet file."""
+        base = self.root / EMBEDDINGS_DIR
+        if not base.is_dir():
+            return []
+        return sorted(p.name for p in base.iterdir() if p.is_dir() and any(p.glob("*.parquet")))
+
+    def connect(self, database: str = ":memory:"):
+        """A DuckDB connection with the views ``triplets``, ``curation``, ``bank`` and ``embeddings_<model>``.
+
+        - ``triplets``: every stored row.
+        - ``curation``: the curation log (empty, with its columns, when there is none).
+        - ``bank``: triplets minus rejected (latest flag/unflag action is 'flag'), with the latest relabel
+          of each field in :data:`membank.schema.RELABEL_FIELDS` applied.
+        - ``embeddings_<model>``: one per folder under ``BANK/embeddings/`` (non-identifier characters → ``_``).
+        """
+        import duckdb
+
+        con = duckdb.connect(database)
+        if self.shards():
+            con.execute(
+                "CREATE VIEW triplets AS SELECT * FROM read_parquet("
+                f"{_sql_str(self.triplets_dir / SHARD_GLOB)}, union_by_name = true)"
+            )
+        else:
+            con.register("_empty_triplets", schema.empty_table())
+            con.execute("CREATE VIEW triplets AS SELECT * FROM _empty_triplets")
+        curation_dir = self.root / CURATION_DIR
+        if curation_dir.is_dir() and any(curation_dir.glob("*.parquet")):
+            cols = ", ".join(f"CAST({f.name} AS {_duck_type(f.type)}) AS {f.name}" for f in CURATION_SCHEMA)
+            con.execute(
+                f"CREATE VIEW curation AS SELECT {cols} FROM read_parquet("
+                f"{_sql_str(curation_dir / '*.parquet')}, union_by_name = true)"
+            )
+        else:
+            cols = ", ".join(f"CAST(NULL AS {_duck_type(f.type)}) AS {f.name}" for f in CURATION_SCHEMA)
+            con.execute(f"CREATE VIEW curation AS SELECT {cols} WHERE false")
+        con.execute(BANK_VIEW_SQL)
+        for model in self.embedding_models():
+            name = "embeddings_" + re.sub(r"\W", "_", model)
+            path = self.root / EMBEDDINGS_DIR / model / "*.parquet"
+            con.execute(f'CREATE VIEW "{name}" AS SELECT * FROM read_parquet({_sql_str(path)}, union_by_name = true)')
+        return con
+
+    def __repr__(self) -> str:
+        return f"Bank({str(self.root)!r}, triplets={self.manifest.get('counts', {}).get('triplets')})"
+
+
+def _relabel_join(field: str) -> str:
+    return (
+        f"LEFT JOIN (SELECT triplet_id, arg_max(value, time) AS value FROM curation "
+        f"WHERE action = 'relabel' AND field = '{field}' GROUP BY triplet_id) AS r_{field} "
+        f"ON r_{field}.triplet_id = t.triplet_id"
+    )
+
+
+BANK_VIEW_SQL = (
+    "CREATE VIEW bank AS SELECT t.* REPLACE ("
+    + ", ".join(f"coalesce(r_{f}.value, t.{f}) AS {f}" for f in schema.RELABEL_FIELDS)
+    + ") FROM triplets AS t "
+    + " ".join(_relabel_join(f) for f in schema.RELABEL_FIELDS)
+    + " WHERE t.triplet_id NOT IN (SELECT triplet_id FROM (SELECT triplet_id, arg_max(action, time) AS last "
+    "FROM curation WHERE action IN ('flag', 'unflag') GROUP BY triplet_id) WHERE last = 'flag')"
+)
+
+
+def _duck_type(t: pa.DataType) -> str:
+    if pa.types.is_timestamp(t):
+        return "TIMESTAMPTZ"
+    return "VARCHAR"
+
+
+def _sql_str(path: Path | str) -> str:
+    return "'" + str(path).replace("'", "''") + "'"
+
+
+def _value_counts(col: pa.ChunkedArray) -> tuple[list, list]:
+    vc = col.value_counts()
+    return [str(v) for v in vc.field("values").to_pylist()], vc.field("counts").to_pylist()
+
+
+def _check_run_id(run_id: str) -> None:
+    if not isinstance(run_id, str) or not _SAFE_RUN_ID.match(run_id):
+        raise BankError(f"run id must be letters, digits, '.', '_' or '-' (got {run_id!r})")
+
+
+def _now() -> str:
+    return dt.datetime.now(dt.UTC).isoformat(timespec="seconds")
+
+
+def _write_json_atomic(path: Path, obj: object) -> None:
+    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
+    try:
+        tmp.write_text(json.dumps(obj, indent=2, sort_keys=False) + "\n")
+        _fsync_file(tmp)
+        os.replace(tmp, path)
+        _fsync_dir(path.parent)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def _fsync_file(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _fsync_dir(path: Path) -> None:
+    with contextlib.suppress(OSError):
+        fd = os.open(path, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
