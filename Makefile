@@ -27,11 +27,11 @@ demo: $(STAMP)
 	$(PY) -m membank.demo --out $(DEMO)
 
 test: $(STAMP)
-	$(VENV)/bin/ruff check membank pipeline tests benchmarks
+	$(VENV)/bin/ruff check .
 	$(PY) -m pytest -q
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check --fix membank pipeline tests benchmarks
+	$(VENV)/bin/ruff check --fix .
 
 clean:
 	rm -rf $(VENV) $(DEMO)
