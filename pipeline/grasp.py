@@ -23,6 +23,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from membank.camera import Intrinsics, valid_depth_mask
+
 GRASPNET_ARRAY_LEN = 17
 DEFAULT_DEPTH = 0.02
 DEFAULT_HEIGHT = 0.02
@@ -144,3 +146,138 @@ def frobenius_deviation(R_h: np.ndarray, R: np.ndarray) -> np.ndarray:
     :func:`orientation_distance` and broadcasts the same way.
     """
     return 2.0 * np.sqrt(2.0) * np.sin(orientation_distance(R_h, R) / 2.0)
+
+
+# Default opening for a pose built straight from the gesture: most of the SR3 gripper's 0.12 m stroke, so
+# the jaws clear the part before closing.
+DIRECT_WIDTH = 0.10
+
+
+def contact_point_3d(pixel: np.ndarray, depth: np.ndarray, intrinsics: Intrinsics, radius: int = 3) -> np.ndarray:
+    """Lift a contact pixel C^T to the camera frame.
+
+    Args:
+        pixel: ``(2,)`` (u, v) in the full observation image.
+        depth: ``(H, W)`` float metres, 0 / non-finite = no reading.
+        intrinsics: :class:`membank.camera.Intrinsics` of ``depth``.
+        radius: half-size of the square window whose median valid depth is used (depth is noisy and has
+            holes exactly at edges, where contact points like to sit).
+
+    Returns:
+        ``(3,)`` float64 camera-frame point, metres.
+
+    Raises:
+        ValueError: when the pixel is outside the image or no valid depth lies within ``radius``·4 pixels.
+    """
+    u, v = (float(c) for c in np.asarray(pixel, dtype=np.float64).reshape(2))
+    h, w = depth.shape
+    if not (-0.5 <= u < w - 0.5 and -0.5 <= v < h - 0.5):
+        raise ValueError(f"contact pixel ({u:.1f}, {v:.1f}) lies outside the {w}x{h} depth image")
+    col, row = int(round(u)), int(round(v))
+    for r in (radius, 2 * radius, 4 * radius):
+        win = depth[max(row - r, 0) : row + r + 1, max(col - r, 0) : col + r + 1]
+        ok = valid_depth_mask(win)
+        if ok.any():
+            return intrinsics.deproject(np.array([u, v]), float(np.median(win[ok])))
+    raise ValueError(f"no valid depth within {4 * radius} px of contact pixel ({u:.1f}, {v:.1f})")
+
+
+def direct_grasp(
+    point: np.ndarray,
+    R_h: np.ndarray,
+    width: float = DIRECT_WIDTH,
+    depth: float = DEFAULT_DEPTH,
+    inset: float = 0.0,
+    score: float = 1.0,
+) -> Grasp:
+    """The grasp built from C^T and R_h alone, the paper's "w/o grasp generator" path (§III-D).
+
+    Args:
+        point: ``(3,)`` contact point C^T, camera frame, metres (see :func:`contact_point_3d`).
+        R_h: ``(3, 3)`` gripper orientation from :func:`pipeline.rotation.hand_rotation`.
+        width: jaw opening, metres.
+        depth: how far the fingertips reach past the grasp centre along the approach, metres.
+        inset: move the grasp centre this far past the contact point along the approach (the contact point is
+            on the visible surface; a positive inset centres the jaws inside a thick part).
+
+    Returns:
+        :class:`Grasp` with ``t = point + inset·approach`` and ``R = R_h``.
+    """
+    R = np.asarray(R_h, dtype=np.float64)
+    t = np.asarray(point, dtype=np.float64).reshape(3) + inset * R[:, 0]
+    return Grasp(t=t, R=R, width=width, depth=depth, score=score, extras={"source": "direct"})
+
+
+def gaussian_attention(points: np.ndarray, center: np.ndarray, sigma: float) -> np.ndarray:
+    """Gaussian attention weights ``exp(−‖p − c‖² / 2σ²)`` around the contact point (paper §III-D).
+
+    Args:
+        points: ``(..., D)`` positions: grasp centres ``(N, 3)`` in metres, or a pixel grid ``(H, W, 2)``.
+        center: ``(D,)`` the attention centre (C^T in the same frame and unit).
+        sigma: standard deviation, same unit; must be positive.
+
+    Returns:
+        ``(...)`` float64 weights in (0, 1], 1 at the centre.
+    """
+    if not sigma > 0:
+        raise ValueError(f"attention sigma must be positive, got {sigma}")
+    p = np.asarray(points, dtype=np.float64)
+    c = np.asarray(center, dtype=np.float64)
+    if p.shape[-1:] != c.shape:
+        raise ValueError(f"attention points {p.shape} and centre {c.shape} differ in dimension")
+    return np.exp(-np.sum((p - c) ** 2, axis=-1) / (2.0 * sigma**2))
+
+
+def selection_scores(
+    candidates: list[Grasp],
+    R_h: np.ndarray | None,
+    lam: float,
+    attention_center: np.ndarray | None = None,
+    attention_sigma: float | None = None,
+) -> np.ndarray:
+    """``s_i − λ‖I − R_hᵀ R_i‖_F`` of each candidate (180° twins equal), see :func:`select_grasp`.
+
+    With an attention centre, ``s_i`` is the candidate's score times its Gaussian attention weight.
+    Without ``R_h`` (the "w/o rotation mapping" ablation) the orientation term is dropped.
+    """
+    if not candidates:
+        return np.zeros(0)
+    s = np.array([g.score for g in candidates], dtype=np.float64)
+    if attention_center is not None:
+        if attention_sigma is None:
+            raise ValueError("gaussian attention needs attention_sigma with attention_center")
+        s = s * gaussian_attention(np.stack([g.t for g in candidates]), attention_center, attention_sigma)
+    if R_h is not None and lam != 0:
+        s = s - lam * frobenius_deviation(np.asarray(R_h), np.stack([g.R for g in candidates]))
+    return s
+
+
+def select_grasp(
+    candidates: list[Grasp],
+    R_h: np.ndarray | None,
+    lam: float = 1.0,
+    attention_center: np.ndarray | None = None,
+    attention_sigma: float | None = None,
+) -> tuple[int, Grasp]:
+    """G* = argmax_i ``s_i − λ‖I − R_hᵀ R_i‖_F`` (paper eq. 4), the 180° twin about the approach counted equal.
+
+    Args:
+        candidates: generator grasps (camera frame), e.g. from ``pipeline.candidates.generate_candidates``.
+        R_h: ``(3, 3)`` desired orientation, or None to rank by score alone.
+        lam: λ, weight of the orientation deviation (which lies in [0, 2√2]) against the score.
+        attention_center, attention_sigma: optional Gaussian attention around C^T (metres, camera frame).
+
+    Returns:
+        ``(index, grasp)`` where ``grasp`` is the chosen candidate, turned into whichever of itself and its
+        180° twin is closer to R_h (the same physical grasp; the robot then needs the smaller wrist turn).
+        Ties go to the earlier candidate.
+    """
+    if not candidates:
+        raise ValueError("select_grasp got no candidate grasps")
+    i = int(np.argmax(selection_scores(candidates, R_h, lam, attention_center, attention_sigma)))
+    g = candidates[i]
+    if R_h is not None:
+        twin = g.twin()
+        if rotation_angle(R_h, twin.R) < rotation_angle(R_h, g.R):
+            g = twin
+    return i, g

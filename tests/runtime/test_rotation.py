@@ -1,0 +1,60 @@
+import numpy as np
+import pytest
+from runtime_fixtures import pinch, random_hands
+from scipy.spatial.transform import Rotation
+
+from membank.hand import INDEX_MCP, INDEX_TIP, THUMB_MCP, mirror
+from pipeline.rotation import hand_axes, hand_rotation
+
+
+def test_documented_pinch_gives_documented_gripper():
+    R = hand_rotation(pinch(), "right")
+    np.testing.assert_allclose(R, [[0, 1, 0], [0, 0, 1], [1, 0, 0]], atol=1e-9)
+    assert np.allclose(R[:, 1], [1, 0, 0])  # closing axis = camera x
+    assert np.allclose(R[:, 0], [0, 0, 1])  # approach = the way the fingers point
+
+
+def test_rotation_is_proper_and_equivariant():
+    hands = random_hands(20, seed=1)
+    for i, kp in enumerate(hands):
+        Q = Rotation.random(random_state=i).as_matrix()
+        R = hand_rotation(kp, "right")
+        np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-9)
+        assert np.linalg.det(R) == pytest.approx(1.0)
+        np.testing.assert_allclose(hand_rotation(kp @ Q.T + 0.3, "right"), Q @ R, atol=1e-9)
+
+
+def test_mirrored_left_hand_gives_mirrored_gripper_axes():
+    M = np.diag([-1.0, 1.0, 1.0])
+    for kp in random_hands(10, seed=2):
+        right = hand_rotation(kp, "right")
+        left = hand_rotation(mirror(kp), "left")
+        np.testing.assert_allclose(left[:, :2], M @ right[:, :2], atol=1e-9)
+        np.testing.assert_allclose(left[:, 2], np.cross(left[:, 0], left[:, 1]), atol=1e-9)
+        assert np.linalg.det(left) == pytest.approx(1.0)
+
+
+def test_hand_axes_lie_in_the_reference_plane():
+    kp = random_hands(1, seed=5)[0]
+    X, Y, Z = hand_axes(kp).T
+    for j in (INDEX_MCP, INDEX_TIP):
+        assert abs((kp[j] - kp[THUMB_MCP]) @ Z) < 1e-9
+    assert (kp[INDEX_TIP] - kp[THUMB_MCP]) @ Y > 0
+
+
+def test_degenerate_gestures_are_clear_errors():
+    kp = pinch()
+    same = kp.copy()
+    same[INDEX_MCP] = same[THUMB_MCP]
+    with pytest.raises(ValueError, match="coincide"):
+        hand_rotation(same, "right")
+    line = kp.copy()
+    line[INDEX_TIP] = kp[THUMB_MCP] + 3 * (kp[INDEX_MCP] - kp[THUMB_MCP])
+    with pytest.raises(ValueError, match="collinear"):
+        hand_rotation(line, "right")
+    nan = kp.copy()
+    nan[INDEX_TIP] = np.nan
+    with pytest.raises(ValueError, match="not finite"):
+        hand_rotation(nan, "left")
+    with pytest.raises(ValueError, match="side"):
+        hand_rotation(kp, "both")
