@@ -287,7 +287,8 @@ class Bank:
         - ``triplets``: every stored row.
         - ``curation``: the curation log (empty, with its columns, when there is none).
         - ``bank``: triplets minus rejected (latest flag/unflag action is 'flag'), with the latest relabel
-          of each field in :data:`membank.schema.RELABEL_FIELDS` applied.
+          of each field in :data:`membank.schema.RELABEL_FIELDS` applied, plus a ``split`` column (the
+          latest relabel of field 'split', null when unassigned).
         - ``embeddings_<model>``: one per folder under ``BANK/embeddings/`` (non-identifier characters → ``_``).
         """
         import duckdb
@@ -333,8 +334,9 @@ def _relabel_join(field: str) -> str:
 BANK_VIEW_SQL = (
     "CREATE VIEW bank AS SELECT t.* REPLACE ("
     + ", ".join(f"coalesce(r_{f}.value, t.{f}) AS {f}" for f in schema.RELABEL_FIELDS)
-    + ") FROM triplets AS t "
-    + " ".join(_relabel_join(f) for f in schema.RELABEL_FIELDS)
+    # 'split' is not a triplet column: curation's split assignments (relabels of field 'split') add it.
+    + "), r_split.value AS split FROM triplets AS t "
+    + " ".join(_relabel_join(f) for f in (*schema.RELABEL_FIELDS, "split"))
     + " WHERE t.triplet_id NOT IN (SELECT triplet_id FROM (SELECT triplet_id, arg_max(action, time) AS last "
     "FROM curation WHERE action IN ('flag', 'unflag') GROUP BY triplet_id) WHERE last = 'flag')"
 )
