@@ -41,3 +41,59 @@ def pinch(closing=(1.0, 0.0, 0.0), approach=(0.0, 0.0, 1.0), centre=(0.0, 0.0, 0
     kp[INDEX_TIP] = o + 0.025 * c + 0.07 * a
     kp[WRIST] = o - 0.06 * a + 0.01 * side
     return kp
+
+
+def synthetic_object(seed: int, size: int = 160) -> tuple[np.ndarray, np.ndarray]:
+    """An object crop: textured body + handle on a noisy background; ``(H, W, 3)`` uint8 and ``(H, W)`` bool."""
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    mask = np.zeros((size, size), np.uint8)
+    c = size / 2 + rng.uniform(-8, 8, 2)
+    axes = (int(size * rng.uniform(0.18, 0.3)), int(size * rng.uniform(0.12, 0.22)))
+    ang = rng.uniform(0, 180)
+    cv2.ellipse(mask, (int(c[0]), int(c[1])), axes, ang, 0, 360, 1, -1)
+    # a handle: a thick arc or a bar sticking out on one side
+    t = np.deg2rad(ang)
+    d = np.array([np.cos(t), np.sin(t)])
+    end = c + d * axes[0] * rng.uniform(1.3, 1.7)
+    cv2.line(mask, (int(c[0]), int(c[1])), (int(end[0]), int(end[1])), 1, int(size * 0.05))
+    img = np.empty((size, size, 3), np.uint8)
+    img[:] = rng.integers(60, 200, 3)
+    img = np.clip(img + rng.normal(0, 12, img.shape), 0, 255).astype(np.uint8)
+    body = np.array(rng.integers(0, 255, 3), np.uint8)
+    stripe = np.array(rng.integers(0, 255, 3), np.uint8)
+    vv, uu = np.mgrid[0:size, 0:size]
+    stripes = ((uu * np.cos(t + 1) + vv * np.sin(t + 1)) // 9).astype(int) % 2 == 0
+    obj = np.where(stripes[..., None], body, stripe)
+    img[mask > 0] = obj[mask > 0]
+    return img, mask > 0
+
+
+def similarity_pair(seed: int, size: int = 160):
+    """Source and a target that is the source under a random similarity transform, plus the (2, 3) map."""
+    import cv2
+
+    rng = np.random.default_rng(seed + 1000)
+    img, mask = synthetic_object(seed, size)
+    angle = rng.uniform(-180, 180)
+    scale = rng.uniform(0.7, 1.3)
+    out = int(size * 1.2)
+    A = cv2.getRotationMatrix2D((size / 2, size / 2), angle, scale)
+    A[:, 2] += (out - size) / 2 + rng.uniform(-10, 10, 2)
+    # warpAffine samples dst(x) = src(A⁻¹ x) with pixel centres at integers: the same map for points.
+    t_img = cv2.warpAffine(img, A, (out, out), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+    t_mask = cv2.warpAffine(mask.astype(np.uint8), A, (out, out), flags=cv2.INTER_NEAREST) > 0
+    bg = np.clip(rng.integers(40, 220, 3) + rng.normal(0, 10, (out, out, 3)), 0, 255).astype(np.uint8)
+    t_img = np.where(t_mask[..., None], t_img, bg)
+    return (img, mask), (t_img, t_mask), A
+
+
+def inside_points(mask: np.ndarray, n: int, seed: int) -> np.ndarray:
+    """``(n, 2)`` random (u, v) pixels inside a mask, at least 2 px from its border."""
+    import cv2
+
+    inner = cv2.erode(mask.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    v, u = np.nonzero(inner)
+    pick = np.random.default_rng(seed).choice(len(u), n, replace=False)
+    return np.stack([u[pick], v[pick]], axis=1).astype(np.float64)
