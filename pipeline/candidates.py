@@ -1,0 +1,434 @@
+"""Weight-free grasp candidates from an RGB-D observation (a stand-in for HGGD / AnyGrasp), and the slot
+for those models' graspnetAPI output.
+
+GraspNet/GPD-style geometric sampling on the single-view cloud (shared/reference/robot-and-grasping.md §4):
+
+1. back-project the depth (camera frame), crop to the workspace, voxel-downsample;
+2. find the table plane (RANSAC) — its points stay in the collision cloud but are never seeds;
+3. normals by kNN PCA, oriented toward the camera;
+4. seeds on the object (optionally inside a mask, optionally weighted by a Gaussian attention around C^T);
+5. approaches: top-down (against the table normal), tilted cones around it, and against the seed normal;
+   in-plane closing angles over [0, π); a few depths;
+6. per frame, in grasp coordinates (x approach, y closing, z height): the slab swept by the fingers must
+   hold ≥ ``min_points`` points of one cluster (split at gaps a finger fits into); the grasp is
+   re-centred on that cluster and its width = cluster extent + 2·margin ≤ the gripper's; both finger
+   columns and the palm column (everything the hand passes through on its way in along the approach)
+   must be empty;
+7. score = weighted antipodal alignment, point support, finger coverage, approach verticality,
+   width margin (and the attention weight); greedy NMS (3 cm, 30°); the best ``max_candidates``.
+
+Grasps come back in the camera frame, GraspNet convention (pipeline.grasp), sorted by score.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from membank._native import import_open3d
+from membank.camera import depth_to_points
+from pipeline.grasp import Grasp, gaussian_attention, grasps_from_array, orientation_distance
+from pipeline.observation import Observation
+from pipeline.robot.gripper_geometry import WHEELTEC_120, GripperGeometry
+
+
+@dataclass
+class CandidateConfig:
+    """Knobs of :func:`generate_candidates`. Metres, degrees."""
+
+    gripper: GripperGeometry = WHEELTEC_120
+    voxel_size: float = 0.004
+    min_range: float = 0.1
+    max_range: float = 2.0
+    # Base-frame TCP box the grasp centres must lie in (used when the observation has T_base_cam).
+    workspace_lower: tuple[float, float, float] = (-0.70, -0.70, -0.05)
+    workspace_upper: tuple[float, float, float] = (0.70, 0.70, 0.80)
+    table_distance: float = 0.008
+    table_min_fraction: float = 0.15
+    normal_radius: float = 0.012
+    num_seeds: int = 64
+    approach_tilts: tuple[float, ...] = (0.0, 30.0, 60.0)
+    approach_azimuths: int = 6
+    use_normal_approach: bool = True
+    num_angles: int = 8
+    depths: tuple[float, ...] = (0.01, 0.02, 0.035)
+    margin: float = 0.012
+    # How far back along the approach the hand's path must be free (the pre-grasp distance of execution).
+    approach_clearance: float = 0.10
+    # Fingertips seen from the camera must not lie behind the observed surface by more than this: a single
+    # view does not show an object's back, and a jaw "behind" the front face may be inside the object.
+    occlusion_tolerance: float = 0.006
+    min_points: int = 8
+    friction_deg: float = 30.0
+    weights: dict[str, float] = field(
+        default_factory=lambda: {"antipodal": 0.3, "support": 0.2, "coverage": 0.2, "vertical": 0.2, "width": 0.1}
+    )
+    nms_distance: float = 0.03
+    nms_angle_deg: float = 30.0
+    max_candidates: int = 50
+    seed: int = 0
+
+
+@dataclass
+class SceneCloud:
+    """The cloud the sampler works on, camera frame: ``points`` (N, 3), ``normals`` (N, 3) toward the
+    camera, ``table`` (N,) bool, ``target`` (N,) bool (seed-eligible), ``up`` (3,) unit table normal."""
+
+    points: np.ndarray
+    normals: np.ndarray
+    table: np.ndarray
+    target: np.ndarray
+    up: np.ndarray
+
+
+def _voxel_downsample(points: np.ndarray, flags: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray]:
+    """Mean point per voxel; a voxel is flagged when most of its points are."""
+    keys = np.floor(points / voxel).astype(np.int64)
+    _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    inverse = inverse.reshape(-1)
+    sums = np.zeros((len(counts), 3))
+    np.add.at(sums, inverse, points)
+    flag_sum = np.bincount(inverse, weights=flags.astype(np.float64), minlength=len(counts))
+    return sums / counts[:, None], flag_sum / counts >= 0.5
+
+
+def build_scene_cloud(
+    points_cam: np.ndarray,
+    config: CandidateConfig | None = None,
+    T_base_cam: np.ndarray | None = None,
+    target_mask: np.ndarray | None = None,
+) -> SceneCloud:
+    """Crop, downsample, find the table and normals of a camera-frame cloud ``points_cam`` (N, 3).
+
+    ``target_mask`` (N,) bool marks the points seeds may come from (default: every non-table point).
+    """
+    cfg = config or CandidateConfig()
+    o3d = import_open3d()
+    pts = np.asarray(points_cam, dtype=np.float64).reshape(-1, 3)
+    flags = np.ones(len(pts), bool) if target_mask is None else np.asarray(target_mask, bool).reshape(-1)
+    keep = np.all(np.isfinite(pts), axis=1) & (pts[:, 2] > cfg.min_range) & (pts[:, 2] < cfg.max_range)
+    expected_up = None
+    if T_base_cam is not None:
+        T = np.asarray(T_base_cam, dtype=np.float64)
+        base = pts @ T[:3, :3].T + T[:3, 3]
+        keep &= np.all((base >= cfg.workspace_lower) & (base <= cfg.workspace_upper), axis=1)
+        expected_up = T[:3, :3].T @ np.array([0.0, 0.0, 1.0])
+    pts, flags = pts[keep], flags[keep]
+    if len(pts) < 3:
+        raise ValueError("no depth points left in the workspace to sample grasps from")
+    pts, flags = _voxel_downsample(pts, flags, cfg.voxel_size)
+
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=cfg.normal_radius * 2, max_nn=24))
+    pcd.orient_normals_towards_camera_location(np.zeros(3))
+    normals = np.asarray(pcd.normals)
+
+    table = np.zeros(len(pts), bool)
+    up = -np.array([0.0, 0.0, 1.0]) if expected_up is None else expected_up
+    if len(pts) >= 50:
+        o3d.utility.random.seed(cfg.seed)
+        plane, inliers = pcd.segment_plane(cfg.table_distance, 3, 200)
+        n, d = np.asarray(plane[:3], dtype=np.float64), float(plane[3])
+        d /= np.linalg.norm(n)
+        n /= np.linalg.norm(n)
+        # Orient the plane normal toward the camera (origin): that is "up" for a camera above the table.
+        if d < 0:
+            n, d = -n, -d
+        big = len(inliers) >= cfg.table_min_fraction * len(pts)
+        aligned = expected_up is None or float(n @ expected_up) > np.cos(np.radians(25))
+        if big and aligned:
+            up = n
+            table = pts @ n + d < cfg.table_distance
+    return SceneCloud(pts, normals, table, flags & ~table, up / np.linalg.norm(up))
+
+
+def _perpendicular(a: np.ndarray) -> np.ndarray:
+    """A unit vector ⊥ to each row of ``a`` (K, 3)."""
+    helper = np.where(np.abs(a[:, [0]]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    p = np.cross(a, helper)
+    return p / np.linalg.norm(p, axis=1, keepdims=True)
+
+
+def _approach_directions(up: np.ndarray, normal: np.ndarray, cfg: CandidateConfig) -> np.ndarray:
+    """``(K, 3)`` unit approach vectors: −up, cones of ``approach_tilts`` around it, and −normal."""
+    down = -up
+    ref = _perpendicular(down[None])[0]
+    other = np.cross(down, ref)
+    dirs = []
+    for tilt in cfg.approach_tilts:
+        t = np.radians(tilt)
+        if tilt == 0:
+            dirs.append(down)
+            continue
+        for k in range(cfg.approach_azimuths):
+            phi = 2 * np.pi * k / cfg.approach_azimuths
+            dirs.append(np.cos(t) * down + np.sin(t) * (np.cos(phi) * ref + np.sin(phi) * other))
+    if cfg.use_normal_approach and float(-normal @ down) > np.cos(np.radians(max(cfg.approach_tilts) + 1e-6)):
+        dirs.append(-normal)
+    return np.asarray(dirs)
+
+
+def _frames(approaches: np.ndarray, num_angles: int) -> np.ndarray:
+    """``(K·A, 3, 3)`` grasp rotations (columns approach, closing, height) for every approach × angle."""
+    ref = _perpendicular(approaches)
+    other = np.cross(approaches, ref)
+    theta = np.pi * np.arange(num_angles) / num_angles
+    y = np.cos(theta)[None, :, None] * ref[:, None] + np.sin(theta)[None, :, None] * other[:, None]
+    x = np.broadcast_to(approaches[:, None], y.shape)
+    z = np.cross(x, y)
+    return np.stack([x, y, z], axis=-1).reshape(-1, 3, 3)
+
+
+def _cluster_around_zero(y: np.ndarray, gap: float) -> np.ndarray:
+    """Mask of the values of ``y`` (n,) in the gap-separated run that contains (or is nearest) 0."""
+    order = np.argsort(y)
+    ys = y[order]
+    breaks = np.flatnonzero(np.diff(ys) > gap)
+    seg = np.zeros(len(ys), int)
+    seg[breaks + 1] = 1
+    seg = np.cumsum(seg)
+    mask = np.zeros(len(y), bool)
+    mask[order] = seg == seg[np.argmin(np.abs(ys))]
+    return mask
+
+
+def _evaluate_seed(
+    cloud: SceneCloud, tree, seed_idx: int, cfg: CandidateConfig, approaches: np.ndarray, cos_friction: float
+) -> list[tuple[float, np.ndarray, np.ndarray, float, float, dict]]:
+    g = cfg.gripper
+    seed = cloud.points[seed_idx]
+    # Half-extent of the hand across the approach axis, and how far back along it the hand sweeps.
+    across = float(np.hypot(max(g.palm_width, g.max_width + 2 * g.finger_thickness) / 2,
+                            max(g.palm_depth, g.finger_height) / 2))
+    back = g.finger_length + g.palm_thickness + cfg.approach_clearance
+    nbr = np.asarray(tree.query_ball_point(seed, float(np.hypot(across, back + max(cfg.depths)))), dtype=int)
+    P_all = cloud.points[nbr] - seed
+    N_all = cloud.normals[nbr]
+    half_w, ft, fh = g.max_width / 2, g.finger_thickness, g.finger_height / 2
+    out = []
+    for a, rotations in zip(approaches, _frames(approaches, cfg.num_angles).reshape(len(approaches), -1, 3, 3),
+                            strict=True):
+        along = P_all @ a
+        radial = np.linalg.norm(P_all - along[:, None] * a, axis=1)
+        # Only points the hand can meet: within its cross-section, from its start pose to the fingertips.
+        near = (along >= min(cfg.depths) - back) & (along <= max(cfg.depths)) & (radial <= across)
+        if near.sum() < cfg.min_points:
+            continue
+        P, N = P_all[near], N_all[near]
+        L = np.einsum("fji,nj->fni", rotations, P)  # (angles, n, 3) = (x approach, y closing, z height)
+        Ny = N @ rotations[:, :, 1].T  # (n, angles)
+        for f in range(len(rotations)):
+            x, y, z = L[f, :, 0], L[f, :, 1], L[f, :, 2]
+            near_z = np.abs(z) < fh
+            for depth in cfg.depths:
+                slab = near_z & (x >= depth - g.finger_length) & (x <= depth) & (np.abs(y) < half_w + ft)
+                if slab.sum() < cfg.min_points:
+                    continue
+                idx = np.flatnonzero(slab)
+                inside = idx[_cluster_around_zero(y[idx], ft + 2 * cfg.margin)]
+                if len(inside) < cfg.min_points:
+                    continue
+                y_lo, y_hi = y[inside].min(), y[inside].max()
+                width = (y_hi - y_lo) + 2 * cfg.margin
+                if width > g.max_width:
+                    continue
+                c = (y_lo + y_hi) / 2
+                yc = y - c
+                # Finger columns: everything a finger passes through from its start pose to the grasp.
+                col = near_z & (x >= depth - g.finger_length - cfg.approach_clearance) & (x <= depth)
+                if (col & (np.abs(yc) >= width / 2) & (np.abs(yc) <= width / 2 + ft)).any():
+                    continue
+                palm_x = depth - g.finger_length
+                palm = (x <= palm_x) & (x >= palm_x - g.palm_thickness - cfg.approach_clearance)
+                if (palm & (np.abs(yc) <= g.palm_width / 2) & (np.abs(z) <= g.palm_depth / 2)).any():
+                    continue
+                # Antipodal: share of the points near each jaw whose normal lies in its friction cone; the
+                # better jaw counts fully, the other half (a single view rarely sees both contact faces).
+                span = y_hi - y_lo
+                band = 0.25 * span + 0.004
+                sides = []
+                for sel in (yc[inside] <= -span / 2 + band, yc[inside] >= span / 2 - band):
+                    ny = np.abs(Ny[inside[sel], f])
+                    sides.append(float(np.mean(ny > cos_friction)) if len(ny) else 0.0)
+                terms = {
+                    "antipodal": (max(sides) + 0.5 * min(sides)) / 1.5,
+                    "support": min(len(inside) / 60.0, 1.0),
+                    "coverage": float(np.clip((depth - x[inside].min()) / g.finger_length, 0.0, 1.0)),
+                    "vertical": float(max(a @ -cloud.up, 0.0)),
+                    "width": 1.0 - width / g.max_width,
+                }
+                score = sum(cfg.weights.get(k, 0.0) * v for k, v in terms.items())
+                out.append((score, seed + c * rotations[f, :, 1], rotations[f], width, depth, terms))
+    return out
+
+
+def _visible_fingertips(grasps: list[Grasp], depth: np.ndarray, intrinsics, tolerance: float,
+                        geometry: GripperGeometry) -> np.ndarray:
+    """``(N,)`` bool: both fingertips of every grasp lie in front of (or near) the observed depth."""
+    if not grasps:
+        return np.zeros(0, bool)
+    t = np.stack([g.t for g in grasps])
+    R = np.stack([g.R for g in grasps])
+    w = np.array([g.width for g in grasps])
+    d = np.array([g.depth for g in grasps])
+    off_y = (w / 2 + geometry.finger_thickness / 2)[:, None]
+    pts = []
+    for x in (d - 0.004, d - geometry.finger_length / 2):
+        for sign in (1.0, -1.0):
+            pts.append(t + x[:, None] * R[:, :, 0] + sign * off_y * R[:, :, 1])
+    pts = np.stack(pts, axis=1)  # (N, 4, 3) camera frame
+    z = pts[..., 2]
+    ok = z > 1e-3
+    uv = intrinsics.project(np.where(ok[..., None], pts, 1.0))
+    col = np.clip(np.rint(uv[..., 0]).astype(int), 0, intrinsics.width - 1)
+    row = np.clip(np.rint(uv[..., 1]).astype(int), 0, intrinsics.height - 1)
+    inside = ok & (uv[..., 0] >= -0.5) & (uv[..., 0] < intrinsics.width - 0.5) & (uv[..., 1] >= -0.5)
+    inside &= uv[..., 1] < intrinsics.height - 0.5
+    observed = np.where(inside, depth[row, col], 0.0)
+    known = np.isfinite(observed) & (observed > 0)
+    hidden = known & (z > observed + tolerance)
+    return ~hidden.any(axis=1)
+
+
+def nms(grasps: list[Grasp], distance: float = 0.03, angle_deg: float = 30.0) -> list[Grasp]:
+    """Greedy non-maximum suppression (highest score first): drop grasps within ``distance`` m and
+    ``angle_deg`` (180°-symmetric) of a kept one."""
+    order = sorted(grasps, key=lambda g: -g.score)
+    kept: list[Grasp] = []
+    if not order:
+        return kept
+    T = np.stack([g.t for g in order])
+    R = np.stack([g.R for g in order])
+    alive = np.ones(len(order), bool)
+    for i in range(len(order)):
+        if not alive[i]:
+            continue
+        kept.append(order[i])
+        close = np.linalg.norm(T[i + 1 :] - T[i], axis=1) < distance
+        close &= orientation_distance(R[i], R[i + 1 :]) < np.radians(angle_deg)
+        alive[i + 1 :] &= ~close
+    return kept
+
+
+def candidates_from_cloud(
+    cloud: SceneCloud,
+    config: CandidateConfig | None = None,
+    attention_center: np.ndarray | None = None,
+    attention_sigma: float | None = None,
+    depth: np.ndarray | None = None,
+    intrinsics=None,
+) -> list[Grasp]:
+    """Sample, check, score and NMS grasps on a prepared :class:`SceneCloud`; camera frame, best first.
+
+    With the organised ``depth`` (H, W) m and its ``intrinsics``, grasps whose fingertips the camera sees
+    as behind the observed surface are dropped (see ``CandidateConfig.occlusion_tolerance``).
+    """
+    from scipy.spatial import cKDTree
+
+    cfg = config or CandidateConfig()
+    eligible = np.flatnonzero(cloud.target)
+    if len(eligible) == 0:
+        return []
+    rng = np.random.default_rng(cfg.seed)
+    weights = np.ones(len(eligible))
+    if attention_center is not None:
+        if attention_sigma is None:
+            raise ValueError("Gaussian attention needs attention_sigma with attention_center")
+        weights = gaussian_attention(cloud.points[eligible], np.asarray(attention_center, float), attention_sigma)
+        weights = weights + 1e-12
+    n = min(cfg.num_seeds, len(eligible))
+    seeds = rng.choice(eligible, size=n, replace=False, p=weights / weights.sum())
+    tree = cKDTree(cloud.points)
+    cos_friction = np.cos(np.radians(cfg.friction_deg))
+    grasps = []
+    for s in seeds:
+        approaches = _approach_directions(cloud.up, cloud.normals[s], cfg)
+        for score, t, R, width, grasp_depth, terms in _evaluate_seed(cloud, tree, int(s), cfg, approaches,
+                                                                     cos_friction):
+            if attention_center is not None:
+                w = float(gaussian_attention(t, np.asarray(attention_center, float), attention_sigma))
+                terms["attention"] = w
+                score *= w
+            grasps.append(Grasp(t=t, R=R, width=float(width), depth=float(grasp_depth), score=float(score),
+                                height=cfg.gripper.finger_height, extras={"terms": terms, "source": "geometric"}))
+    if depth is not None and intrinsics is not None:
+        keep = _visible_fingertips(grasps, np.asarray(depth, np.float64), intrinsics, cfg.occlusion_tolerance,
+                                   cfg.gripper)
+        grasps = [g for g, k in zip(grasps, keep, strict=True) if k]
+    return nms(grasps, cfg.nms_distance, cfg.nms_angle_deg)[: cfg.max_candidates]
+
+
+def generate_candidates(
+    observation: Observation,
+    config: CandidateConfig | None = None,
+    attention_center: np.ndarray | None = None,
+    attention_sigma: float | None = None,
+    object_mask: np.ndarray | None = None,
+) -> list[Grasp]:
+    """Geometric grasp candidates for an RGB-D observation.
+
+    Args:
+        observation: depth (+ intrinsics; ``T_base_cam`` enables the base-frame workspace crop and the
+            expected table normal).
+        config: :class:`CandidateConfig`.
+        attention_center: ``(3,)`` camera-frame C^T: seeds are drawn and scores weighted by a Gaussian of
+            width ``attention_sigma`` (m) around it.
+        object_mask: ``(H, W)`` bool: seeds only on these pixels (the collision cloud is still the whole scene).
+
+    Returns:
+        Up to ``config.max_candidates`` grasps, camera frame, sorted by score (best first); empty when no
+        grasp passes the checks. ``extras['terms']`` holds each score term; ``extras['timing']`` (on the
+        first grasp) the seconds spent preparing the cloud and sampling.
+    """
+    cfg = config or CandidateConfig()
+    t0 = time.perf_counter()
+    points = depth_to_points(observation.depth, observation.intrinsics, organised=True)
+    mask = None
+    if object_mask is not None:
+        mask = np.asarray(object_mask, bool)
+        if mask.shape != observation.depth.shape:
+            raise ValueError(f"object_mask is {mask.shape}, the observation's depth is {observation.depth.shape}")
+        mask = mask.reshape(-1)
+    cloud = build_scene_cloud(points.reshape(-1, 3), cfg, observation.T_base_cam, mask)
+    t1 = time.perf_counter()
+    grasps = candidates_from_cloud(cloud, cfg, attention_center, attention_sigma, observation.depth,
+                                   observation.intrinsics)
+    if grasps:
+        grasps[0].extras["timing"] = {"cloud": t1 - t0, "sample": time.perf_counter() - t1}
+    return grasps
+
+
+def candidates_from_graspnet(
+    source: np.ndarray | str | Path,
+    max_width: float = WHEELTEC_120.max_width,
+    attention_center: np.ndarray | None = None,
+    attention_sigma: float | None = None,
+    nms_distance: float = 0.03,
+    nms_angle_deg: float = 30.0,
+) -> list[Grasp]:
+    """The slot for learned generators: HGGD / AnyGrasp output as a graspnetAPI ``(N, 17)`` array (or the
+    ``.npy`` that ``GraspGroup.save_npy`` writes), camera frame.
+
+    Widths are clipped to the gripper's, scores optionally weighted by the Gaussian attention around C^T
+    (the paper's use of HGGD), then NMS and sorting as for the geometric candidates.
+    """
+    if isinstance(source, str | Path):
+        path = Path(source)
+        try:
+            array = np.load(path)
+        except (OSError, ValueError) as exc:
+            raise ValueError(f"{path}: not a readable graspnetAPI .npy grasp array ({exc})") from exc
+    else:
+        array = np.asarray(source)
+    grasps = grasps_from_array(array)
+    for g in grasps:
+        g.width = float(min(g.width, max_width))
+        g.extras["source"] = "graspnet"
+        if attention_center is not None:
+            if attention_sigma is None:
+                raise ValueError("Gaussian attention needs attention_sigma with attention_center")
+            g.score *= float(gaussian_attention(g.t, np.asarray(attention_center, float), attention_sigma))
+    return nms(grasps, nms_distance, nms_angle_deg)

@@ -1,0 +1,303 @@
+"""The simulated SR3 with its two-finger gripper, as one PyBullet body that can live in a scene's client.
+
+``SimSR3`` implements the :class:`~pipeline.robot.protocols.Robot` protocol and ``SimGripper`` the
+:class:`~pipeline.robot.protocols.Gripper` one. Both drive the body with position-controlled motors
+(arm torques capped at the SR3's joint efforts, finger force capped at the gripper's) and advance the
+shared simulation themselves, so a scene (objects, table, camera) only has to be in the same client.
+
+The robot's API is in its base frame; ``T_world_base`` places the base in the PyBullet world.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+
+import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+
+from pipeline.robot import sr3
+from pipeline.robot.gripper_geometry import WHEELTEC_120, GripperGeometry
+from pipeline.robot.protocols import GripResult, MotionError, UnreachableError
+
+DEFAULT_TIME_STEP = 1.0 / 240.0
+FINGER_FRICTION = 1.5
+DEFAULT_GRIP_FORCE = 40.0
+# The xCore joint-speed bands for a commanded TCP speed (mm/s → fraction of max joint speed), §1.2.
+_JOINT_SPEED_BANDS = ((100.0, 0.1), (200.0, 0.3), (500.0, 0.5), (800.0, 0.8), (np.inf, 1.0))
+_IK_STEP = 0.005  # m between IK waypoints of a straight-line move
+_IK_ROT_STEP = 0.03  # rad
+
+
+def joint_speed_fraction(speed_m_s: float) -> float:
+    """Fraction of the maximum joint speed that the xCore controller uses for a TCP speed (m/s)."""
+    mm = speed_m_s * 1000.0
+    return next(frac for bound, frac in _JOINT_SPEED_BANDS if mm < bound)
+
+
+def _quintic(s: np.ndarray) -> np.ndarray:
+    """Minimum-jerk time scaling of ``s`` ∈ [0, 1]."""
+    return 10 * s**3 - 15 * s**4 + 6 * s**5
+
+
+class SimSR3:
+    """The SR3 + gripper in PyBullet.
+
+    Args:
+        client: a PyBullet client id to share (a scene's); None connects a private DIRECT client with
+            gravity, which :meth:`close` disconnects.
+        T_world_base: ``(4, 4)`` pose of the robot base in the world (default identity).
+        q: initial joint angles (default :data:`~pipeline.robot.sr3.HOME_Q`).
+        speed: default TCP speed (m/s) of moves that do not give one.
+    """
+
+    def __init__(
+        self,
+        client: int | None = None,
+        T_world_base: np.ndarray | None = None,
+        gripper: GripperGeometry = WHEELTEC_120,
+        q: np.ndarray | None = None,
+        speed: float = 0.25,
+    ) -> None:
+        import pybullet as p
+
+        self._p = p
+        self._owns_client = client is None
+        self.client = p.connect(p.DIRECT) if client is None else int(client)
+        if self._owns_client:
+            p.setGravity(0, 0, -9.81, physicsClientId=self.client)
+        self.geometry = gripper
+        self.speed = float(speed)
+        self.T_world_base = np.eye(4) if T_world_base is None else np.asarray(T_world_base, dtype=np.float64)
+        self.time_step = float(p.getPhysicsEngineParameters(physicsClientId=self.client)["fixedTimeStep"])
+        self.body = self._load()
+        names = {p.getJointInfo(self.body, j, physicsClientId=self.client)[1].decode(): j
+                 for j in range(p.getNumJoints(self.body, physicsClientId=self.client))}
+        self.arm_joints = [names[n] for n in sr3.JOINT_NAMES]
+        self.finger_joints = [names["finger_left_joint"], names["finger_right_joint"]]
+        self.tcp_link = names["tcp_joint"]
+        for link in self.finger_joints:
+            p.changeDynamics(self.body, link, lateralFriction=FINGER_FRICTION, spinningFriction=0.01,
+                             frictionAnchor=True, physicsClientId=self.client)
+        self.connected = False
+        self.gripper = SimGripper(self)
+        self.reset(sr3.HOME_Q if q is None else q, self.geometry.max_width)
+
+    def _load(self) -> int:
+        p = self._p
+        fd, path = tempfile.mkstemp(suffix=".urdf", prefix="sr3_")
+        try:
+            with os.fdopen(fd, "w") as f:
+                f.write(sr3.sr3_urdf(self.geometry))
+            pos = self.T_world_base[:3, 3]
+            orn = Rotation.from_matrix(self.T_world_base[:3, :3]).as_quat()
+            return p.loadURDF(path, pos.tolist(), orn.tolist(), useFixedBase=True,
+                              flags=p.URDF_USE_INERTIA_FROM_FILE, physicsClientId=self.client)
+        finally:
+            os.unlink(path)
+
+    def close(self) -> None:
+        """Disconnect the private client (a shared one is left to its owner)."""
+        if self._owns_client and self._p.isConnected(self.client):
+            self._p.disconnect(self.client)
+
+    # ----- state -----------------------------------------------------------------------------------------
+    def reset(self, q: np.ndarray, width: float | None = None) -> None:
+        """Teleport the arm to ``q`` (6,) (and the fingers to ``width``) and hold it there; no physics."""
+        q = np.asarray(q, dtype=np.float64)
+        if not sr3.within_limits(q):
+            raise ValueError(f"joint angles {np.round(q, 4).tolist()} are outside the SR3 limits")
+        for j, v in zip(self.arm_joints, q, strict=True):
+            self._p.resetJointState(self.body, j, float(v), 0.0, physicsClientId=self.client)
+        half = (self.geometry.max_width if width is None else width) / 2.0
+        for j in self.finger_joints:
+            self._p.resetJointState(self.body, j, half, 0.0, physicsClientId=self.client)
+        self._hold_arm(q)
+        self.gripper._drive_fingers(half, self.geometry.max_force)
+
+    def joint_positions(self) -> np.ndarray:
+        """``(6,)`` measured joint angles, rad."""
+        states = self._p.getJointStates(self.body, self.arm_joints, physicsClientId=self.client)
+        return np.array([s[0] for s in states])
+
+    def tcp_pose(self) -> np.ndarray:
+        """``(4, 4)`` ``T_base_tcp`` from the measured joints."""
+        return sr3.forward_kinematics(self.joint_positions()) @ sr3.T_FLANGE_TCP
+
+    def base_to_world(self, T_base: np.ndarray) -> np.ndarray:
+        """A base-frame pose or point set (4, 4) expressed in the world."""
+        return self.T_world_base @ T_base
+
+    def step(self, n: int = 1) -> None:
+        """Advance the shared simulation ``n`` steps."""
+        for _ in range(n):
+            self._p.stepSimulation(physicsClientId=self.client)
+
+    # ----- Robot protocol ----------------------------------------------------------------------------------
+    def connect(self) -> None:
+        self.connected = True
+
+    def disconnect(self) -> None:
+        self.stop()
+        self.connected = False
+
+    def home(self) -> None:
+        self.move_joints(sr3.HOME_Q)
+
+    def inverse_kinematics(self, T_base_tcp: np.ndarray, seed: np.ndarray | None = None) -> np.ndarray | None:
+        seed = self.joint_positions() if seed is None else seed
+        return sr3.inverse_kinematics(sr3.flange_pose_for_tcp(T_base_tcp), seed)
+
+    def stop(self) -> None:
+        self._hold_arm(self.joint_positions())
+
+    def move_joints(self, q: np.ndarray, speed: float | None = None) -> None:
+        q = np.asarray(q, dtype=np.float64)
+        if q.shape != (6,) or not sr3.within_limits(q):
+            raise UnreachableError(f"joint target {np.round(q, 4).tolist()} is outside the SR3 limits")
+        q0 = self.joint_positions()
+        vmax = sr3.JOINT_VELOCITY * joint_speed_fraction(self.speed if speed is None else speed)
+        duration = max(float(np.max(np.abs(q - q0) / vmax)) * 1.875, 0.1)  # 1.875 = quintic peak / mean speed
+        s = _quintic(np.linspace(0.0, 1.0, max(int(np.ceil(duration / self.time_step)), 1) + 1)[1:])
+        self._follow(q0 + s[:, None] * (q - q0))
+
+    def move_linear(self, T_base_tcp: np.ndarray, speed: float | None = None) -> None:
+        path = self.plan_linear(T_base_tcp)
+        T0 = self.tcp_pose()
+        T1 = np.asarray(T_base_tcp, dtype=np.float64)
+        dist = float(np.linalg.norm(T1[:3, 3] - T0[:3, 3]))
+        angle = float(Rotation.from_matrix(T1[:3, :3] @ T0[:3, :3].T).magnitude())
+        duration = max(dist / (self.speed if speed is None else speed), angle / 1.0, 0.05) * 1.875
+        n = max(int(np.ceil(duration / self.time_step)), 1)
+        u = _quintic(np.linspace(0.0, 1.0, n + 1)[1:]) * (len(path) - 1)
+        i = np.minimum(np.floor(u).astype(int), len(path) - 2)
+        f = (u - i)[:, None]
+        self._follow(path[i] * (1 - f) + path[i + 1] * f)
+
+    def plan_linear(self, T_base_tcp: np.ndarray, seed: np.ndarray | None = None) -> np.ndarray:
+        """``(K, 6)`` joint waypoints of a straight TCP line from the current (or ``seed``) pose to ``T_base_tcp``.
+
+        Raises :class:`UnreachableError` when a waypoint has no solution in the limits or the arm would
+        have to flip its configuration along the way.
+        """
+        q0 = self.joint_positions() if seed is None else np.asarray(seed, dtype=np.float64)
+        T0 = sr3.forward_kinematics(q0) @ sr3.T_FLANGE_TCP
+        T1 = np.asarray(T_base_tcp, dtype=np.float64)
+        dist = float(np.linalg.norm(T1[:3, 3] - T0[:3, 3]))
+        rots = Rotation.from_matrix(np.stack([T0[:3, :3], T1[:3, :3]]))
+        angle = float((rots[1] * rots[0].inv()).magnitude())
+        n = max(int(np.ceil(max(dist / _IK_STEP, angle / _IK_ROT_STEP))), 1)
+        slerp = Slerp([0.0, 1.0], rots)
+        path = [q0]
+        for s in np.linspace(0.0, 1.0, n + 1)[1:]:
+            T = np.eye(4)
+            T[:3, :3] = slerp([s]).as_matrix()[0]
+            T[:3, 3] = T0[:3, 3] + s * (T1[:3, 3] - T0[:3, 3])
+            q = sr3.inverse_kinematics(sr3.flange_pose_for_tcp(T), path[-1], restarts=0)
+            if q is None or np.max(np.abs(q - path[-1])) > 0.35:
+                raise UnreachableError(
+                    f"straight line to TCP {np.round(T1[:3, 3], 3).tolist()} leaves the SR3's reach or joint limits "
+                    f"at {np.round(T[:3, 3], 3).tolist()} ({s:.0%} of the way)"
+                )
+            path.append(q)
+        return np.stack(path)
+
+    def _hold_arm(self, q: np.ndarray) -> None:
+        self._p.setJointMotorControlArray(
+            self.body, self.arm_joints, self._p.POSITION_CONTROL, targetPositions=list(q),
+            targetVelocities=[0.0] * 6, forces=list(sr3.JOINT_EFFORT * 3.0), positionGains=[0.3] * 6,
+            physicsClientId=self.client,
+        )
+
+    def _follow(self, q_path: np.ndarray, tolerance: float = 5e-3, settle_s: float = 0.5) -> None:
+        for q in q_path:
+            self._hold_arm(q)
+            self.step()
+        target = q_path[-1]
+        for _ in range(int(settle_s / self.time_step)):
+            if np.max(np.abs(self.joint_positions() - target)) < tolerance:
+                return
+            self.step()
+        err = np.abs(self.joint_positions() - target)
+        if np.max(err) > 4 * tolerance:
+            raise MotionError(
+                f"the simulated SR3 did not reach its target (joint error {np.round(err, 3).tolist()} rad): "
+                "blocked by a collision?"
+            )
+
+    # ----- contacts ----------------------------------------------------------------------------------------
+    def finger_contacts(self) -> tuple[set[int], set[int]]:
+        """Bodies (other than the robot) touching the left and the right finger."""
+        out = []
+        for link in self.finger_joints:
+            pts = self._p.getContactPoints(bodyA=self.body, linkIndexA=link, physicsClientId=self.client)
+            out.append({c[2] for c in pts if c[2] != self.body})
+        return out[0], out[1]
+
+    def held_body(self) -> int | None:
+        """The body touched by both fingers while they are not fully closed, else None."""
+        left, right = self.finger_contacts()
+        both = left & right
+        if not both or self.gripper.width() <= self.geometry.closed_width:
+            return None
+        return min(both)
+
+
+class SimGripper:
+    """The simulated SR3's gripper: two position-controlled fingers with a force cap."""
+
+    def __init__(self, robot: SimSR3) -> None:
+        self.robot = robot
+        self.max_width = robot.geometry.max_width
+        self.force = DEFAULT_GRIP_FORCE
+
+    def _drive_fingers(self, half: float, force: float) -> None:
+        r = self.robot
+        r._p.setJointMotorControlArray(
+            r.body, r.finger_joints, r._p.POSITION_CONTROL, targetPositions=[half, half],
+            targetVelocities=[0.0, 0.0], forces=[force, force], positionGains=[0.2, 0.2],
+            physicsClientId=r.client,
+        )
+
+    def _finger_positions(self) -> np.ndarray:
+        r = self.robot
+        return np.array([s[0] for s in r._p.getJointStates(r.body, r.finger_joints, physicsClientId=r.client)])
+
+    def _run_until_still(self, target_half: float, timeout_s: float) -> None:
+        r = self.robot
+        still, last = 0, self._finger_positions()
+        for _ in range(int(timeout_s / r.time_step)):
+            r.step()
+            pos = self._finger_positions()
+            if np.all(np.abs(pos - target_half) < 5e-4):
+                return
+            still = still + 1 if np.all(np.abs(pos - last) < 2e-5) else 0
+            last = pos
+            if still >= 24:
+                return
+
+    def open(self, width: float | None = None) -> None:
+        self.move_to(self.max_width if width is None else width)
+
+    def move_to(self, width: float, speed: float | None = None, force: float | None = None) -> None:
+        half = float(np.clip(width, 0.0, self.max_width)) / 2.0
+        self._drive_fingers(half, self.robot.geometry.max_force if force is None else force)
+        self._run_until_still(half, 1.5)
+
+    def close(self, force: float | None = None) -> GripResult:
+        force = self.force if force is None else float(np.clip(force, 0.0, self.robot.geometry.max_force))
+        self._drive_fingers(0.0, force)
+        self._run_until_still(0.0, 2.0)
+        # Let the contact forces build up before judging the grip.
+        self.robot.step(int(0.1 / self.robot.time_step))
+        w = self.width()
+        return GripResult(width=w, object_detected=self.object_held(), stalled=w > self.robot.geometry.closed_width)
+
+    def width(self) -> float:
+        return float(self._finger_positions().sum())
+
+    def object_held(self) -> bool:
+        return self.robot.held_body() is not None
+
+    def stop(self) -> None:
+        self._drive_fingers(float(self._finger_positions().mean()), self.force)

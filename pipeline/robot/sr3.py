@@ -1,0 +1,251 @@
+"""The Rokae xMate SR3: kinematic numbers, forward kinematics, limit-respecting IK, and a primitive URDF.
+
+Numbers re-authored from the public ``xMateSR3.urdf.xacro`` (RokaeRobot/rokae_ros2, see
+shared/reference/robot-and-grasping.md §1.8); no meshes: every link is a cylinder, the gripper boxes.
+
+Frames (all base frame, metres, radians)::
+
+    joint i:  T_{i-1,i}(q_i) = Trans(JOINT_ORIGINS[i]) · Rot(JOINT_AXES[i], q_i)
+    flange:   the frame after joint 6 (at q = 0 it sits at (0, 0.136, 1.0175), axes = base axes)
+    tcp:      flange · T_FLANGE_TCP: z = approach (out of the flange), y = finger closing,
+              origin between the fingertips (see pipeline.robot.gripper_geometry)
+
+At q = 0 the arm stands straight up; with joint 2 = +90° it lies along +x (reach ≈ 0.70 m).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from pipeline.robot.gripper_geometry import WHEELTEC_120, GripperGeometry
+
+JOINT_NAMES = ("joint1", "joint2", "joint3", "joint4", "joint5", "joint6")
+JOINT_ORIGINS = np.array(
+    [[0.0, 0.0, 0.334], [0.0, 0.0, 0.0], [0.05, 0.0, 0.29], [-0.05, 0.0, 0.29], [0.0, 0.136, 0.0], [0.0, 0.0, 0.1035]]
+)
+JOINT_AXES = np.array(
+    [[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0]]
+)
+JOINT_LOWER = np.array([-3.0543, -2.3562, -3.0543, -3.0543, -3.0543, -3.0543])
+JOINT_UPPER = np.array([3.0543, 2.2689, 2.3562, 3.0543, 3.0543, 3.0543])
+JOINT_EFFORT = np.array([66.0, 66.0, 29.0, 16.0, 16.0, 16.0])
+JOINT_VELOCITY = np.full(6, np.pi)
+LINK_MASSES = np.array([2.727, 3.179, 1.601, 1.882, 1.507, 0.634])
+BASE_MASS = 2.0  # not in the public model; only matters if the base is not fixed
+
+FLANGE_AT_ZERO = np.array([0.0, 0.136, 1.0175])
+NOMINAL_REACH = 0.705  # datasheet; the model gives √(0.6835² + 0.136²) ≈ 0.697 from the joint-1 axis
+SHOULDER_HEIGHT = 0.334
+
+# Elbow bent, tool pointing straight down in front of the robot: flange at (0.409, 0.136, 0.390), tool y = base y.
+HOME_Q = np.array([0.0, 0.3, -1.8, 0.0, 2.1 - np.pi, 0.0])
+
+T_FLANGE_TCP = np.eye(4)
+T_FLANGE_TCP[2, 3] = WHEELTEC_120.tcp_offset
+
+
+def _axis_rotations(axes: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """``(..., 6, 3, 3)`` rotations about the fixed joint axes (6, 3) by angles ``q`` (..., 6) (Rodrigues)."""
+    k = axes
+    K = np.zeros((6, 3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
+    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
+    s, c = np.sin(q)[..., None, None], np.cos(q)[..., None, None]
+    return np.eye(3) + s * K + (1.0 - c) * (K @ K)
+
+
+def joint_frames(q: np.ndarray) -> np.ndarray:
+    """``(..., 7, 4, 4)``: frames of joints 1–6 (after the joint's rotation) and, last, the flange (= frame 6).
+
+    Entry i (i < 6) has its origin at joint i+1 and is rotated by q_1 … q_{i+1}; that joint's axis in the
+    base frame is ``frame[:3, :3] @ JOINT_AXES[i]``.
+    """
+    q = np.asarray(q, dtype=np.float64)
+    rots = _axis_rotations(JOINT_AXES, q)
+    lead = q.shape[:-1]
+    T = np.broadcast_to(np.eye(4), (*lead, 4, 4)).copy()
+    out = np.empty((*lead, 7, 4, 4))
+    for i in range(6):
+        step = np.broadcast_to(np.eye(4), (*lead, 4, 4)).copy()
+        step[..., :3, :3] = rots[..., i, :, :]
+        step[..., :3, 3] = JOINT_ORIGINS[i]
+        T = T @ step
+        out[..., i, :, :] = T
+    out[..., 6, :, :] = T
+    return out
+
+
+def forward_kinematics(q: np.ndarray) -> np.ndarray:
+    """``T_base_flange`` (..., 4, 4) for joint angles ``q`` (..., 6) rad."""
+    return joint_frames(q)[..., 6, :, :]
+
+
+def jacobian(q: np.ndarray) -> np.ndarray:
+    """Geometric Jacobian of the flange, ``(..., 6, 6)``: rows (v_x, v_y, v_z, ω_x, ω_y, ω_z), base frame."""
+    F = joint_frames(q)
+    axes = np.einsum("...ijk,ik->...ij", F[..., :6, :3, :3], JOINT_AXES)
+    origins = F[..., :6, :3, 3]
+    p_end = F[..., 6, :3, 3][..., None, :]
+    Jv = np.cross(axes, p_end - origins)
+    return np.concatenate([np.swapaxes(Jv, -1, -2), np.swapaxes(axes, -1, -2)], axis=-2)
+
+
+def within_limits(q: np.ndarray, tol: float = 1e-9) -> np.ndarray:
+    """Whether joint angles ``q`` (..., 6) lie inside the SR3 joint limits."""
+    q = np.asarray(q)
+    return np.all((q >= JOINT_LOWER - tol) & (q <= JOINT_UPPER + tol), axis=-1)
+
+
+def _pose_error(T_target: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """``(..., 6)`` (position error, rotation-vector error) of ``T`` relative to ``T_target``, base frame."""
+    dp = T_target[..., :3, 3] - T[..., :3, 3]
+    R_err = T_target[..., :3, :3] @ np.swapaxes(T[..., :3, :3], -1, -2)
+    dw = Rotation.from_matrix(R_err.reshape(-1, 3, 3)).as_rotvec().reshape(*R_err.shape[:-2], 3)
+    return np.concatenate([dp, dw], axis=-1)
+
+
+def inverse_kinematics(
+    T_base_flange: np.ndarray,
+    seed: np.ndarray | None = None,
+    *,
+    restarts: int = 24,
+    max_iterations: int = 150,
+    position_tolerance: float = 1e-4,
+    rotation_tolerance: float = 1e-3,
+    rng: np.random.Generator | int | None = 0,
+) -> np.ndarray | None:
+    """Joint angles (6,) rad that put the flange at ``T_base_flange`` (4, 4), or None when unreachable.
+
+    Damped least squares on the analytic Jacobian, clamping every iterate into the joint limits, so the
+    answer is never outside them. The seed (default :data:`HOME_Q`) is tried first; if it does not
+    converge, ``restarts`` random configurations are run as one batch and the converged solution closest
+    to the seed (in joint space) wins.
+    """
+    T_target = np.asarray(T_base_flange, dtype=np.float64)
+    seed = HOME_Q if seed is None else np.clip(np.asarray(seed, dtype=np.float64), JOINT_LOWER, JOINT_UPPER)
+    q = _solve_batch(T_target, seed[None], max_iterations, position_tolerance, rotation_tolerance)
+    if q.size:
+        return q[0]
+    gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+    seeds = gen.uniform(JOINT_LOWER, JOINT_UPPER, size=(restarts, 6))
+    sols = _solve_batch(T_target, seeds, max_iterations, position_tolerance, rotation_tolerance)
+    if not sols.size:
+        return None
+    # Joint distance with the wrist weighted less: picking the closest solution mostly fixes the arm shape.
+    return sols[np.argmin(np.abs(sols - seed) @ np.array([2.0, 2.0, 2.0, 1.0, 1.0, 1.0]))]
+
+
+def _solve_batch(T_target, seeds, iterations, pos_tol, rot_tol) -> np.ndarray:
+    q = seeds.copy()
+    damping = 1e-2
+    for _ in range(iterations):
+        err = _pose_error(T_target, forward_kinematics(q))
+        ok = (np.linalg.norm(err[:, :3], axis=1) < pos_tol) & (np.linalg.norm(err[:, 3:], axis=1) < rot_tol)
+        if ok.any() and (ok.all() or len(q) == 1):
+            break
+        J = jacobian(q)
+        JJt = J @ np.swapaxes(J, -1, -2) + damping * np.eye(6)
+        dq = np.einsum("nji,nj->ni", J, np.linalg.solve(JJt, err[..., None])[..., 0])
+        # Cap the step so the linearisation stays valid, then clamp into the limits.
+        scale = np.minimum(1.0, 0.5 / np.maximum(np.abs(dq).max(axis=1), 1e-12))[:, None]
+        q = np.clip(q + dq * scale, JOINT_LOWER, JOINT_UPPER)
+    err = _pose_error(T_target, forward_kinematics(q))
+    ok = (np.linalg.norm(err[:, :3], axis=1) < pos_tol) & (np.linalg.norm(err[:, 3:], axis=1) < rot_tol)
+    return q[ok & within_limits(q)]
+
+
+def flange_pose_for_tcp(T_base_tcp: np.ndarray, T_flange_tcp: np.ndarray = T_FLANGE_TCP) -> np.ndarray:
+    """``T_base_flange`` (4, 4) that puts the tool at ``T_base_tcp``."""
+    return np.asarray(T_base_tcp, dtype=np.float64) @ np.linalg.inv(T_flange_tcp)
+
+
+def _inertia_xml(mass: float, size: tuple[float, float, float]) -> str:
+    x, y, z = size
+    ixx, iyy, izz = (mass / 12.0 * (y * y + z * z), mass / 12.0 * (x * x + z * z), mass / 12.0 * (x * x + y * y))
+    return (f'<inertial><mass value="{mass:.4f}"/><inertia ixx="{ixx:.6f}" iyy="{iyy:.6f}" izz="{izz:.6f}" '
+            'ixy="0" ixz="0" iyz="0"/></inertial>')
+
+
+def _cylinder_between(a: np.ndarray, b: np.ndarray, radius: float, rgba: str) -> str:
+    """Visual + collision cylinder from point ``a`` to ``b`` in the link frame."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    d = b - a
+    length = float(np.linalg.norm(d))
+    mid = (a + b) / 2.0
+    z = d / length
+    rot = Rotation.align_vectors([z], [[0.0, 0.0, 1.0]])[0]
+    rpy = rot.as_euler("xyz")
+    origin = f'<origin xyz="{mid[0]:.5f} {mid[1]:.5f} {mid[2]:.5f}" rpy="{rpy[0]:.6f} {rpy[1]:.6f} {rpy[2]:.6f}"/>'
+    geom = f'<geometry><cylinder radius="{radius}" length="{length:.5f}"/></geometry>'
+    return (f'<visual>{origin}{geom}<material name="c{rgba.replace(" ", "_")}"><color rgba="{rgba}"/></material>'
+            f'</visual><collision>{origin}{geom}</collision>')
+
+
+def _box(center, size, rgba: str) -> str:
+    origin = f'<origin xyz="{center[0]:.5f} {center[1]:.5f} {center[2]:.5f}"/>'
+    geom = f'<geometry><box size="{size[0]:.5f} {size[1]:.5f} {size[2]:.5f}"/></geometry>'
+    return (f'<visual>{origin}{geom}<material name="b{rgba.replace(" ", "_")}"><color rgba="{rgba}"/></material>'
+            f'</visual><collision>{origin}{geom}</collision>')
+
+
+def sr3_urdf(gripper: GripperGeometry | None = WHEELTEC_120) -> str:
+    """URDF text of the SR3 (links ``base_link``, ``link1``…``link6``; ``link6`` is the flange) with primitive
+    geometry, the real joint limits, efforts and link masses; with ``gripper``, a palm fixed to the flange,
+    two prismatic fingers (``finger_left_joint`` / ``finger_right_joint``, each 0 … max_width/2 = the
+    distance of its inner face from the centre) and a massless ``tcp`` link at the fingertip centre.
+    """
+    grey, white = "0.55 0.57 0.6 1", "0.92 0.92 0.92 1"
+    parts = ['<?xml version="1.0"?>', '<robot name="xMateSR3">']
+    parts.append(f'<link name="base_link">{_inertia_xml(BASE_MASS, (0.15, 0.15, 0.2))}'
+                 f'{_cylinder_between([0, 0, 0], [0, 0, SHOULDER_HEIGHT - 0.04], 0.07, grey)}</link>')
+    # Geometry of link i runs from its own origin to the next joint's origin (the link's bone).
+    for i in range(6):
+        nxt = JOINT_ORIGINS[i + 1] if i < 5 else np.array([0.0, 0.0, 0.0])
+        body = ""
+        if np.linalg.norm(nxt) > 1e-6:
+            radius = 0.06 if i < 2 else 0.045
+            # Shorten at both ends so neighbouring links do not overlap where they meet.
+            a, b = 0.15 * nxt, 0.85 * nxt if i != 1 else nxt
+            body = _cylinder_between(a, b, radius, white if i % 2 else grey)
+        elif i == 5:
+            body = _cylinder_between([0, 0, -0.03], [0, 0, -0.002], 0.04, grey)
+        size = (0.1, 0.1, max(float(np.linalg.norm(nxt)), 0.05))
+        parts.append(f'<link name="link{i + 1}">{_inertia_xml(LINK_MASSES[i], size)}{body}</link>')
+        parent = "base_link" if i == 0 else f"link{i}"
+        o, ax = JOINT_ORIGINS[i], JOINT_AXES[i]
+        parts.append(
+            f'<joint name="{JOINT_NAMES[i]}" type="revolute"><parent link="{parent}"/><child link="link{i + 1}"/>'
+            f'<origin xyz="{o[0]} {o[1]} {o[2]}" rpy="0 0 0"/><axis xyz="{ax[0]:g} {ax[1]:g} {ax[2]:g}"/>'
+            f'<limit lower="{JOINT_LOWER[i]}" upper="{JOINT_UPPER[i]}" effort="{JOINT_EFFORT[i]}" '
+            f'velocity="{JOINT_VELOCITY[i]:.6f}"/></joint>'
+        )
+    if gripper is not None:
+        parts.append(_gripper_urdf(gripper))
+    parts.append("</robot>")
+    return "\n".join(parts)
+
+
+def _gripper_urdf(g: GripperGeometry) -> str:
+    dark = "0.15 0.15 0.17 1"
+    palm_c = (0.0, 0.0, g.palm_thickness / 2.0)
+    palm = _box(palm_c, (g.palm_depth, g.palm_width, g.palm_thickness), dark)
+    fz = g.palm_thickness + g.finger_length / 2.0
+    out = [f'<link name="gripper_palm">{_inertia_xml(g.palm_mass, (g.palm_depth, g.palm_width, g.palm_thickness))}'
+           f'{palm}</link>',
+           '<joint name="gripper_mount" type="fixed"><parent link="link6"/><child link="gripper_palm"/>'
+           '<origin xyz="0 0 0" rpy="0 0 0"/></joint>']
+    fsize = (g.finger_height, g.finger_thickness, g.finger_length)
+    for side, sign in (("left", 1.0), ("right", -1.0)):
+        box = _box((0.0, sign * g.finger_thickness / 2.0, fz), fsize, "0.3 0.3 0.32 1")
+        out.append(f'<link name="finger_{side}">{_inertia_xml(g.finger_mass, fsize)}{box}</link>')
+        out.append(
+            f'<joint name="finger_{side}_joint" type="prismatic"><parent link="gripper_palm"/>'
+            f'<child link="finger_{side}"/><origin xyz="0 0 0" rpy="0 0 0"/><axis xyz="0 {sign:g} 0"/>'
+            f'<limit lower="0" upper="{g.max_width / 2.0}" effort="{g.max_force}" velocity="0.2"/></joint>'
+        )
+    out.append('<link name="tcp"><inertial><mass value="0.001"/><inertia ixx="1e-7" iyy="1e-7" izz="1e-7" '
+               'ixy="0" ixz="0" iyz="0"/></inertial></link>')
+    out.append(f'<joint name="tcp_joint" type="fixed"><parent link="link6"/><child link="tcp"/>'
+               f'<origin xyz="0 0 {g.tcp_offset}" rpy="0 0 0"/></joint>')
+    return "\n".join(out)
