@@ -10,7 +10,7 @@ from importlib.metadata import entry_points
 
 import typer
 
-from membank import __version__
+from membank import __version__, cli_curate
 
 app = typer.Typer(
     name="membank",
@@ -32,6 +32,9 @@ def _root(
     version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version."),
 ) -> None:
     """Gesture-conditioned affordance memory banks and the GAT-Grasp runtime."""
+
+
+cli_curate.register(app)
 
 
 def _register_plugins(target: typer.Typer) -> None:

@@ -16,6 +16,7 @@ Timelines: ``triplet`` (row number of the view) and, when the clip is at hand, `
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -300,35 +301,30 @@ def log_bank(
     return frames
 
 
-def log_neighbours(rec: rr.RecordingStream, bank: Bank, triplet_id: str, k: int = 5) -> tuple[list[str], list[str]]:
-    """Log the query triplet and its top-``k`` gesture neighbours side by side; returns their prefixes and titles."""
-    neighbours = gesture_neighbours(bank, triplet_id, k)
-    con = bank.connect()
-    try:
-        available = {r[0] for r in con.execute("describe triplets").fetchall()}
-        cols = ", ".join(c for c in VIEW_COLUMNS if c in available)
-        query = con.sql(f"select {cols} from triplets where triplet_id = ?", params=[triplet_id]).to_arrow_table()
-    finally:
-        con.close()
-    ids = [tid for tid, _ in neighbours]
-    table = query_rows(bank, where=_id_list(ids)) if ids else query.slice(0, 0)
-    by_id = {r["triplet_id"]: r for r in table.to_pylist()}
-    members = [(query.to_pylist()[0], None)] + [(by_id[tid], s) for tid, s in neighbours]
-    prefixes, titles = [], []
+def neighbour_panels(neighbours: Sequence[tuple[str, float]]) -> tuple[list[str], list[str]]:
+    """Entity prefixes and titles of the query and each ranked neighbour."""
+    prefixes = ["neighbours/query", *(f"neighbours/{rank}" for rank in range(1, len(neighbours) + 1))]
+    titles = ["query", *(f"#{rank} ({sim:.3f})" for rank, (_, sim) in enumerate(neighbours, 1))]
+    return prefixes, titles
+
+
+def log_neighbours(
+    rec: rr.RecordingStream, bank: Bank, triplet_id: str, neighbours: Sequence[tuple[str, float]]
+) -> None:
+    """Log the query triplet and its ``neighbours`` (from :func:`gesture_neighbours`) side by side."""
     rr = _rr()
+    ids = [triplet_id, *(tid for tid, _ in neighbours)]
+    by_id = _lookup(bank, ids)
+    if triplet_id not in by_id:
+        raise ValueError(f"triplet {triplet_id} is not in bank {bank.root}")
+    members = [(by_id[triplet_id], None)] + [(by_id[tid], sim) for tid, sim in neighbours]
     rec.set_time(TRIPLET_TIMELINE, sequence=0)
-    for rank, (row, sim) in enumerate(members):
-        prefix = "neighbours/query" if rank == 0 else f"neighbours/{rank}"
-        title = "query" if rank == 0 else f"#{rank} ({sim:.3f})"
+    for rank, ((row, sim), prefix, title) in enumerate(zip(members, *neighbour_panels(neighbours), strict=True)):
         log_annotations(rec, prefix)
         log_triplet(rec, {**row, "similarity": sim}, prefix=prefix)
         gesture = np.asarray(row["gesture"], np.float32).reshape(hand.NUM_JOINTS, 3)
         colour = (255, 255, 255) if rank == 0 else FINGER_COLOURS[list(FINGER_COLOURS)[(rank - 1) % 5]]
-        rec.log(f"overlay/{rank}", rr.LineStrips3D(skeleton_strips(gesture), colors=colour, radii=0.02,
-                                                   labels=title))
-        prefixes.append(prefix)
-        titles.append(title)
-    return prefixes, titles
+        rec.log(f"overlay/{rank}", rr.LineStrips3D(skeleton_strips(gesture), colors=colour, radii=0.02, labels=title))
 
 
 def save_view(
@@ -346,6 +342,53 @@ def save_view(
     rec.flush()
     rec.disconnect()
     return table.num_rows
+
+
+def clip_frame_loader(clips_root: str | Path) -> FrameLoader:
+    """A :data:`FrameLoader` reading source frames from HOI4D clips under ``clips_root`` (merged or split
+    archive layout, video or decoded frames). Rows whose clip is not there, is not a HOI4D clip id, or
+    whose video cannot be decoded (a warning names it) give None: one bad clip never stops a view."""
+    from membank.ingest.hoi4d.paths import RGB_FRAME, RGB_VIDEO, ClipId, Hoi4dRoots
+    from membank.ingest.hoi4d.video import read_image_rgb, read_video_frames
+
+    try:
+        roots = Hoi4dRoots.discover(clips_root)
+    except FileNotFoundError as exc:
+        raise ValueError(str(exc)) from exc
+
+    def load(row: dict) -> np.ndarray | None:
+        try:
+            clip = ClipId.parse(row["clip"])
+        except ValueError:
+            return None
+        frame = int(row["source_frame"])
+        still = roots.clip_file("rgb", clip, RGB_FRAME.format(frame=frame))
+        video = roots.clip_file("rgb", clip, RGB_VIDEO)
+        try:
+            if still is not None:
+                return read_image_rgb(still)
+            return read_video_frames(video, [frame]).get(frame) if video is not None else None
+        except ValueError as exc:
+            warnings.warn(f"no source frame for triplet {row['triplet_id']}: {exc}", stacklevel=2)
+            return None
+
+    return load
+
+
+def _lookup(bank: Bank, ids: Sequence[str]) -> dict[str, dict]:
+    """Rows by id: from the ``bank`` view (relabels applied), else from ``triplets`` (flagged since)."""
+    found = {r["triplet_id"]: r for r in query_rows(bank, where=_id_list(ids)).to_pylist()}
+    missing = [i for i in ids if i not in found]
+    if missing:
+        con = bank.connect()
+        try:
+            available = {r[0] for r in con.execute("describe triplets").fetchall()}
+            cols = ", ".join(c for c in VIEW_COLUMNS if c in available)
+            rows = con.sql(f"select {cols} from triplets where {_id_list(missing)}").to_arrow_table().to_pylist()
+        finally:
+            con.close()
+        found.update({r["triplet_id"]: r for r in rows})
+    return found
 
 
 def _id_list(ids: Sequence[str]) -> str:

@@ -1,0 +1,238 @@
+"""Exports of the curated ``bank`` view: Robo-ABC's memory layout (and its import back), and a filtered bank.
+
+Robo-ABC layout (what its evaluation code reads, see ``Correspondence/eval.py``)::
+
+    OUT/<Category>/<Category>_<triplet_id>.png    the object crop
+    OUT/<Category>/<Category>_<triplet_id>.txt    contact points, one ``x,y`` pair per line (crop pixels)
+    OUT/membank_triplets.parquet                  sidecar: every other column, keyed by ``robo_abc_file``
+
+Robo-ABC takes the object name from the file-name prefix before the first '_', so category names are
+written without '_' (or any other character outside ``[A-Za-z0-9-]``). Robo-ABC memories carry no hand,
+which a triplet needs; the sidecar keeps it, so ``import_robo_abc`` rebuilds the triplets exactly, while
+the image and the contact points are read back from the .png/.txt files (edits made there are kept).
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import os
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from membank import schema
+from membank.bank import EMBEDDINGS_DIR, Bank, BankError
+
+ROBO_ABC_IMAGE = "{folder}/{name}.png"
+ROBO_ABC_POINTS = "{folder}/{name}.txt"
+ROBO_ABC_SIDECAR = "membank_triplets.parquet"
+ROBO_ABC_KEY = "robo_abc_file"
+UNKNOWN_CATEGORY = "Unknown"
+# Robo-ABC's reader keeps the lines matching this (one "x,y" pair each).
+ROBO_ABC_LINE = re.compile(r"^\d+.\d+,.*\d+.\d+$")
+
+_SIDECAR_DROPS = ("image", "contact_points", "image_width", "image_height", "split")
+
+
+def robo_abc_name(category: str | None) -> str:
+    """Category → folder name and file prefix: only ``[A-Za-z0-9-]`` (Robo-ABC splits names on '_')."""
+    cleaned = re.sub(r"[^A-Za-z0-9-]+", "", (category or "").replace(" ", ""))
+    return cleaned or UNKNOWN_CATEGORY
+
+
+def format_points(points: np.ndarray) -> str:
+    """``(k, 2)`` float32 (u, v) → ``x,y`` lines; the shortest decimals that give the same float32 back."""
+    lines = []
+    for u, v in np.asarray(points, np.float32).reshape(-1, 2):
+        lines.append(
+            f"{np.format_float_positional(u, unique=True, trim='0')},"
+            f"{np.format_float_positional(v, unique=True, trim='0')}"
+        )
+    return "".join(line + "\n" for line in lines)
+
+
+def parse_points(text: str, where: str = "") -> np.ndarray:
+    """``x,y`` lines → ``(k, 2)`` float32. Blank lines are skipped; anything else unparsable is an error."""
+    pts = []
+    for n, line in enumerate(text.splitlines(), 1):
+        line = line.strip()
+        if not line:
+            continue
+        parts = line.split(",")
+        try:
+            if len(parts) != 2:
+                raise ValueError
+            pts.append((float(parts[0]), float(parts[1])))
+        except ValueError:
+            raise ValueError(f"{where}:{n}: expected 'x,y', got {line!r}") from None
+    return np.asarray(pts, np.float32).reshape(-1, 2)
+
+
+def _ensure_empty(out: Path) -> None:
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise ValueError(f"{out} exists and is not an empty folder; refusing to write into it")
+    out.mkdir(parents=True, exist_ok=True)
+
+
+def _bank_rows(bank: Bank, where: str | None) -> pa.Table:
+    con = bank.connect()
+    try:
+        sql = "select * from bank" + (f" where {where}" if where else "") + " order by triplet_id"
+        try:
+            return con.sql(sql).to_arrow_table()
+        except Exception as exc:  # duckdb's parser/binder errors: a bad --where
+            raise ValueError(f"bad --where for bank {bank.root}: {exc}") from exc
+    finally:
+        con.close()
+
+
+def _write_atomic(path: Path, data: bytes) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
+def export_robo_abc(bank: Bank, out: str | os.PathLike, where: str | None = None) -> int:
+    """Write the ``bank`` view's rows (``where`` filters) in Robo-ABC's memory layout; returns the count."""
+    out = Path(out)
+    table = _bank_rows(bank, where)
+    _ensure_empty(out)
+    keys = []
+    points = schema.contact_points(table)
+    for i, (tid, category, image) in enumerate(
+        zip(table.column("triplet_id").to_pylist(), table.column("category").to_pylist(),
+            table.column("image").to_pylist(), strict=True)
+    ):
+        folder = robo_abc_name(category)
+        name = f"{folder}_{tid}"
+        (out / folder).mkdir(exist_ok=True)
+        _write_atomic(out / ROBO_ABC_IMAGE.format(folder=folder, name=name), image)
+        _write_atomic(out / ROBO_ABC_POINTS.format(folder=folder, name=name), format_points(points[i]).encode())
+        keys.append(f"{folder}/{name}")
+    sidecar = table.drop_columns([c for c in _SIDECAR_DROPS if c in table.column_names])
+    sidecar = sidecar.append_column(ROBO_ABC_KEY, pa.array(keys, pa.string()))
+    tmp = out / f".{ROBO_ABC_SIDECAR}.tmp"
+    pq.write_table(sidecar, tmp, compression="zstd")
+    os.replace(tmp, out / ROBO_ABC_SIDECAR)
+    return table.num_rows
+
+
+@dataclass
+class ImportResult:
+    appended: int
+    skipped: int
+    problems: list[str] = field(default_factory=list)
+
+
+def read_robo_abc(folder: str | os.PathLike) -> tuple[pa.Table, list[str]]:
+    """Triplet rows rebuilt from a Robo-ABC folder with its sidecar, and the entries that could not be.
+
+    Each problem names the file and what is wrong; it does not stop the other entries.
+    """
+    root = Path(folder)
+    if not root.is_dir():
+        raise ValueError(f"{root} is not a folder")
+    entries = sorted(p.relative_to(root).with_suffix("").as_posix() for p in root.glob("*/*.png"))
+    if not entries:
+        raise ValueError(f"{root} holds no <category>/<name>.png entries: not a Robo-ABC memory folder")
+    sidecar_path = root / ROBO_ABC_SIDECAR
+    if not sidecar_path.is_file():
+        raise ValueError(
+            f"{root} has no {ROBO_ABC_SIDECAR}: Robo-ABC memories carry no hand, and a triplet needs one "
+            "(grasp gesture); only folders written by `membank export robo-abc` can be imported"
+        )
+    try:
+        sidecar = pq.read_table(sidecar_path)
+    except (pa.ArrowInvalid, OSError) as exc:
+        raise ValueError(f"{sidecar_path} is not a readable Parquet file: {exc}") from exc
+    if ROBO_ABC_KEY not in sidecar.column_names:
+        raise ValueError(f"{sidecar_path} has no '{ROBO_ABC_KEY}' column")
+    index = {key: i for i, key in enumerate(sidecar.column(ROBO_ABC_KEY).to_pylist())}
+    problems, rows = [], []
+    meta_rows = sidecar.drop_columns([ROBO_ABC_KEY]).to_pylist()
+    for key in entries:
+        png = root / f"{key}.png"
+        txt = root / f"{key}.txt"
+        if key not in index:
+            problems.append(f"{png}: not in {ROBO_ABC_SIDECAR} (no hand for it)")
+            continue
+        try:
+            row = _entry_row(png, txt, meta_rows[index[key]])
+        except ValueError as exc:
+            problems.append(str(exc))
+            continue
+        rows.append(row)
+    missing = sorted(set(index) - set(entries))
+    problems += [f"{root / key}.png: listed in {ROBO_ABC_SIDECAR} but missing" for key in missing]
+    return (schema.rows_to_table(rows) if rows else schema.empty_table()), problems
+
+
+def _entry_row(png: Path, txt: Path, meta: dict) -> dict:
+    """One triplet row from an entry's files and its sidecar fields; ``ValueError`` naming the bad file."""
+    if not txt.is_file():
+        raise ValueError(f"{txt}: missing (every .png needs its contact points)")
+    points = parse_points(txt.read_text(), str(txt))
+    image = png.read_bytes()
+    try:
+        rgb = schema.decode_image(image)
+    except ValueError as exc:
+        raise ValueError(f"{png}: {exc}") from None
+    mask = schema.decode_mask(meta["object_mask"])
+    if mask.shape != rgb.shape[:2]:
+        h, w = rgb.shape[:2]
+        raise ValueError(f"{png}: image is {w}×{h} px but its mask {mask.shape[1]}×{mask.shape[0]}")
+    return {**meta, "image": image, "image_width": rgb.shape[1], "image_height": rgb.shape[0], "contact_points": points}
+
+
+def import_robo_abc(folder: str | os.PathLike, bank_path: str | os.PathLike) -> ImportResult:
+    """Add the entries of a Robo-ABC folder (with sidecar) to the bank at ``bank_path`` (created if missing)."""
+    table, problems = read_robo_abc(folder)
+    path = Path(bank_path)
+    bank = Bank.open(path) if (path / "manifest.json").exists() else Bank.create(path)
+    run_id = "import-robo-abc-" + dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%S%f")
+    result = bank.append(table, run_id)
+    bank.record_run(run_id, imported_from=str(Path(folder).resolve()), problems=problems)
+    return ImportResult(result.appended, result.skipped, problems)
+
+
+def export_parquet(bank: Bank, out: str | os.PathLike, where: str | None = None) -> int:
+    """A new, self-contained bank at ``out`` with the ``bank`` view's rows (curation applied, ``where``
+    filters), their embeddings, and their split assignments; returns the row count."""
+    from membank import curate
+
+    out = Path(out)
+    table = _bank_rows(bank, where)
+    if out.exists() and any(out.iterdir()):
+        raise ValueError(f"{out} exists and is not an empty folder; refusing to write a bank there")
+    try:
+        new = Bank.create(out)
+    except BankError as exc:
+        raise ValueError(str(exc)) from exc
+    splits = table.column("split").to_pylist() if "split" in table.column_names else []
+    rows = table.drop_columns(["split"]) if "split" in table.column_names else table
+    run_id = "export-" + dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%S%f")
+    new.append(rows, run_id)
+    new.record_run(run_id, exported_from=str(bank.root.resolve()), where=where)
+    ids = rows.column("triplet_id").to_pylist()
+    carried = [curate.Decision(t, "relabel", f"carried over from {bank.root}", curate.SPLIT_FIELD, s)
+               for t, s in zip(ids, splits, strict=False) if s is not None]
+    curate.record(new, carried, "export-splits", author="membank export", check_ids=False)
+    con = bank.connect()
+    try:
+        con.register("_wanted", pa.table({"triplet_id": pa.array(ids, pa.string())}))
+        for model in bank.embedding_models():
+            view = "embeddings_" + re.sub(r"\W", "_", model)
+            emb = con.sql(f'select e.* from "{view}" e join _wanted using (triplet_id) order by triplet_id')
+            emb_table = emb.to_arrow_table()
+            folder = out / EMBEDDINGS_DIR / model
+            folder.mkdir(parents=True, exist_ok=True)
+            tmp = folder / ".part-00000.parquet.tmp"
+            pq.write_table(emb_table, tmp)
+            os.replace(tmp, folder / "part-00000.parquet")
+    finally:
+        con.close()
+    return rows.num_rows
