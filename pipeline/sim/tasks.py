@@ -7,7 +7,8 @@ orientation as two words:
 - ``approach``: ``down`` (top-down: approach = −z of the base) or ``side`` (horizontal, from the robot
   towards the part);
 - ``closing`` (the finger direction): for ``down``, ``across`` or ``along`` the part's long horizontal
-  axis; for ``side``, ``horizontal`` or ``vertical``.
+  axis, or ``radial`` (horizontal, from the object's vertical axis towards the target point: a rim pinch);
+  for ``side``, ``horizontal`` or ``vertical``.
 
 The words become a rotation in the base frame from the part's own geometry (:func:`intended_rotation`), so
 a task means the same thing for every instance, pose and size of its object.
@@ -24,7 +25,7 @@ import numpy as np
 TASKS_CSV = Path(__file__).resolve().parents[2] / "datasets" / "synthetic" / "tasks.csv"
 
 APPROACHES = ("down", "side")
-CLOSINGS = {"down": ("across", "along"), "side": ("horizontal", "vertical")}
+CLOSINGS = {"down": ("across", "along", "radial"), "side": ("horizontal", "vertical")}
 SPLITS = ("seen", "unseen")
 
 
@@ -110,12 +111,20 @@ def long_horizontal_axis(points_base: np.ndarray) -> np.ndarray:
     return axis
 
 
-def intended_rotation(task: Task, part_points_base: np.ndarray, base_origin: np.ndarray | None = None) -> np.ndarray:
+def intended_rotation(
+    task: Task,
+    part_points_base: np.ndarray,
+    target_base: np.ndarray | None = None,
+    object_axis_base: np.ndarray | None = None,
+    base_origin: np.ndarray | None = None,
+) -> np.ndarray:
     """The gripper orientation the task asks for, ``(3, 3)`` base frame, GraspNet columns (approach, closing, ×).
 
     Args:
         task: the task.
         part_points_base: ``(N, 3)`` points on the part in the base frame (z up), metres.
+        target_base: ``(3,)`` the point the person means (needed for ``radial``).
+        object_axis_base: ``(3,)`` a point on the object's vertical axis (needed for ``radial``).
         base_origin: ``(3,)`` where the robot stands (for ``side`` approaches); default the base origin.
     """
     pts = np.asarray(part_points_base, dtype=np.float64)
@@ -123,7 +132,15 @@ def intended_rotation(task: Task, part_points_base: np.ndarray, base_origin: np.
     up = np.array([0.0, 0.0, 1.0])
     if task.approach == "down":
         approach = -up
-        closing = long_axis if task.closing == "along" else np.cross(up, long_axis)
+        if task.closing == "radial":
+            if target_base is None or object_axis_base is None:
+                raise ValueError(f"task {task.name!r}: a radial closing needs the target point and the object axis")
+            closing = np.asarray(target_base, dtype=np.float64) - np.asarray(object_axis_base, dtype=np.float64)
+            closing[2] = 0.0
+            if np.linalg.norm(closing) < 1e-6:
+                closing = np.cross(up, long_axis)
+        else:
+            closing = long_axis if task.closing == "along" else np.cross(up, long_axis)
     else:
         origin = np.zeros(3) if base_origin is None else np.asarray(base_origin, dtype=np.float64)
         towards = pts.mean(axis=0) - origin
