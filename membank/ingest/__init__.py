@@ -1,0 +1,1 @@
+"""Ingest: mine hand–object interaction clips into affordance triplets (readers, contact mining, jobs)."""

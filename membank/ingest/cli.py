@@ -1,0 +1,223 @@
+"""CLI verbs of the ingest area: ``membank ingest hoi4d``, ``membank info``, ``membank sql``.
+
+Heavy imports (pyarrow, duckdb, av, cv2) happen inside the commands so ``membank --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from pathlib import Path
+
+import typer
+
+ingest_app = typer.Typer(
+    help="Mine hand–object interaction datasets into a bank of affordance triplets.",
+    no_args_is_help=True,
+)
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``ingest``, ``info`` and ``sql`` to the ``membank`` app."""
+    app.add_typer(ingest_app, name="ingest")
+    app.command("info")(info)
+    app.command("sql")(sql)
+
+
+@ingest_app.command("hoi4d")
+def ingest_hoi4d(
+    root: Path = typer.Argument(..., help="HOI4D dataset folder: clips under it (merged layout) and/or the "
+                                          "archive folders HOI4D_release/, HOI4D_depth_video/, HOI4D_annotations/, "
+                                          "handpose/ or Hand_pose/, camera_params/."),
+    out: Path = typer.Option(..., "--out", "-o", help="Bank folder (created when missing, appended to otherwise)."),
+    clips: Path | None = typer.Option(None, "--clips", help="Clip list (release.txt style, CRLF ok); default: "
+                                                            "every clip folder found under the roots."),
+    categories: list[str] | None = typer.Option(None, "--categories", "-c",
+                                                help="Only these categories (names like Mug or ids like C2; "
+                                                     "repeat or comma-separate)."),
+    limit: int | None = typer.Option(None, "--limit", help="Process at most this many clips (after filtering)."),
+    workers: int = typer.Option(os.cpu_count() or 1, "--workers", "-j", help="Worker processes (1 = in-process)."),
+    run_id: str | None = typer.Option(None, "--run-id", help="Run name under BANK/runs/. Default: derived from the "
+                                                             "root and the selection, so the same command resumes."),
+    resume: bool = typer.Option(True, "--resume/--no-resume", help="Skip clips this run already finished "
+                                                                   "(default). --no-resume redoes every clip; "
+                                                                   "triplets already in the bank are never "
+                                                                   "duplicated."),
+    rgb_root: Path | None = typer.Option(None, "--rgb-root", help="Separate root of align_rgb/ (split download)."),
+    depth_root: Path | None = typer.Option(None, "--depth-root", help="Separate root of align_depth/."),
+    annotation_root: Path | None = typer.Option(None, "--annotation-root",
+                                                help="Separate root of 2Dseg/, 3Dseg/, objpose/, action/."),
+    hand_root: Path | None = typer.Option(None, "--hand-root",
+                                          help="Folder holding handpose/refinehandpose_* or Hand_pose/handpose_*."),
+    camera_root: Path | None = typer.Option(None, "--camera-root", help="Folder holding camera_params/."),
+    mano: Path | None = typer.Option(None, "--mano", help="Folder with your MANO_RIGHT/MANO_LEFT model files: 3-D "
+                                                          "joints by MANO forward kinematics instead of lifting "
+                                                          "kps2D with depth (optional; never shipped)."),
+    crop_size: int = typer.Option(256, "--crop-size", help="Side of the stored square crop in px (0 = native)."),
+    contact_points: int = typer.Option(5, "--contact-points", help="Contact points per triplet (about 5)."),
+    shift_raw_masks: bool = typer.Option(True, "--shift-raw-masks/--no-shift-raw-masks",
+                                         help="Move raw 2Dseg/mask of cameras 2-4 onto the RGB grid (official "
+                                              "offsets); shift_mask folders are used as they are."),
+    source: str = typer.Option("hoi4d", "--source", help="Value of the triplets' source column."),
+    progress: bool = typer.Option(True, "--progress/--no-progress", help="Show the progress bar."),
+) -> None:
+    """Mine HOI4D clips (real layout) into the bank: contact frame, contact points, unoccluded object crop,
+    21 hand joints and the canonical gesture per hand and interaction.
+
+    Parallel over clips, resumable (re-run the same command after a crash or Ctrl-C), one failure record
+    per bad clip in BANK/runs/<run-id>/failures.jsonl; the exit code is 1 when any clip failed.
+    """
+    from membank.ingest import jobs
+    from membank.ingest.contact import MiningOptions
+    from membank.ingest.hoi4d import Hoi4dRoots
+
+    cats = [c for item in (categories or []) for c in item.split(",") if c.strip()]
+    try:
+        roots = Hoi4dRoots.discover(root, rgb=rgb_root, depth=depth_root, annotations=annotation_root,
+                                    hands=hand_root, camera_params=camera_root)
+        selected = jobs.select_clips(roots, clips, cats, limit)
+    except (FileNotFoundError, ValueError) as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from None
+    if mano is not None and not mano.is_dir():
+        typer.echo(f"error: --mano {mano} is not a folder", err=True)
+        raise typer.Exit(2)
+    if not selected:
+        typer.echo(f"error: no clips to process under {roots.describe()}", err=True)
+        raise typer.Exit(2)
+    if run_id is None:
+        key = "\x1f".join([str(root.resolve()), str(clips.resolve() if clips else ""), ",".join(sorted(cats)),
+                           str(limit)])
+        run_id = f"hoi4d-{hashlib.sha1(key.encode()).hexdigest()[:10]}"
+    options = jobs.IngestOptions(
+        run_id=run_id,
+        mining=MiningOptions(crop_size=crop_size, num_contact_points=contact_points, mano_dir=mano),
+        shift_raw_masks=shift_raw_masks,
+    )
+    if not resume:
+        run_dir = out / "runs" / run_id
+        for name in (jobs.DONE_FILE, jobs.FAILURES_FILE, jobs.WARNINGS_FILE):
+            (run_dir / name).unlink(missing_ok=True)
+    typer.echo(f"ingesting {len(selected)} clips into {out} (run {run_id}, {workers} workers)", err=True)
+    try:
+        summary = jobs.run_ingest(out, roots, selected, options, workers=workers, source=source, progress=progress,
+                                  config={"command": "ingest hoi4d", "root": str(root)})
+    except ValueError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from None
+    typer.echo(summary.line())
+    if summary.clips_failed:
+        typer.echo(f"failures: {out / 'runs' / run_id / jobs.FAILURES_FILE}", err=True)
+    if summary.interrupted:
+        raise typer.Exit(130)
+    if summary.clips_failed:
+        raise typer.Exit(1)
+
+
+def info(bank: Path = typer.Argument(..., help="Bank folder.")) -> None:
+    """Summarise a bank: schema version, triplets per source, category, hand and event; ingest runs."""
+    from membank.bank import Bank, BankError
+
+    try:
+        b = Bank.open(bank)
+    except BankError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from None
+    m = b.manifest
+    con = b.connect()
+    total = con.execute("select count(*) from triplets").fetchall()[0][0]
+    kept = con.execute("select count(*) from bank").fetchall()[0][0]
+    typer.echo(f"bank {b.root}")
+    typer.echo(f"  schema version {m.get('schema_version')}, created {m.get('created')}, updated {m.get('updated')}")
+    typer.echo(f"  triplets {total} in {len(b.shards())} shards; {kept} after curation")
+    for title, col in (("source", "source"), ("category", "category"), ("hand", "hand_side"), ("event", "event")):
+        rows = con.execute(
+            f"select coalesce({col}, '∅'), count(*) from triplets group by 1 order by 2 desc, 1"
+        ).fetchall()
+        typer.echo(f"  by {title}: " + (", ".join(f"{k} {n}" for k, n in rows) or "-"))
+    models = b.embedding_models()
+    typer.echo("  embeddings: " + (", ".join(models) or "-"))
+    typer.echo(f"  curation log rows: {con.execute('select count(*) from curation').fetchall()[0][0]}")
+    typer.echo(f"  runs ({len(m.get('runs', []))}):")
+    for run in m.get("runs", []):
+        last = run.get("last_summary", {})
+        extra = (f", last: {last.get('clips_ok', 0)} ok / {last.get('clips_failed', 0)} failed / "
+                 f"{last.get('clips_skipped', 0)} skipped") if last else ""
+        typer.echo(f"    {run['run_id']}: +{run.get('appended', 0)} triplets, {run.get('skipped', 0)} duplicates "
+                   f"skipped{extra} (updated {run.get('updated')})")
+
+
+def sql(
+    bank: Path = typer.Argument(..., help="Bank folder."),
+    query: str = typer.Argument(..., help="SQL over the views triplets, bank, curation, embeddings_<model>."),
+    fmt: str = typer.Option("table", "--format", "-f", help="table | csv | json"),
+    max_rows: int = typer.Option(100, "--max-rows", help="Rows shown in table format (csv/json print all)."),
+) -> None:
+    """Run a DuckDB query on a bank, e.g. ``membank sql BANK "select category, count(*) from triplets group by 1"``.
+
+    Binary columns print as ``<N bytes>`` in the table and base64 in csv/json.
+    """
+    import duckdb
+
+    from membank.bank import Bank, BankError
+
+    if fmt not in ("table", "csv", "json"):
+        typer.echo(f"error: --format must be table, csv or json, not {fmt!r}", err=True)
+        raise typer.Exit(2)
+    try:
+        con = Bank.open(bank).connect()
+        cur = con.execute(query)
+    except BankError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from None
+    except duckdb.Error as exc:
+        typer.echo(f"SQL error: {exc}", err=True)
+        raise typer.Exit(2) from None
+    columns = [d[0] for d in cur.description] if cur.description else []
+    rows = cur.fetchall()
+    typer.echo(format_rows(columns, rows, fmt, max_rows), nl=False)
+
+
+def format_rows(columns: list[str], rows: list[tuple], fmt: str, max_rows: int = 100) -> str:
+    """Render query results as an aligned text table, CSV, or a JSON array of objects."""
+    import base64
+    import csv
+    import io
+    import json
+
+    if fmt == "json":
+        def conv(v):
+            if isinstance(v, bytes | bytearray):
+                return base64.b64encode(v).decode()
+            if isinstance(v, list | tuple):
+                return [conv(x) for x in v]
+            if isinstance(v, dict):
+                return {k: conv(x) for k, x in v.items()}
+            if isinstance(v, int | float | str | bool) or v is None:
+                return v
+            return str(v)
+
+        return json.dumps([dict(zip(columns, map(conv, r), strict=True)) for r in rows], indent=1) + "\n"
+    if fmt == "csv":
+        buf = io.StringIO()
+        w = csv.writer(buf, lineterminator="\n")
+        w.writerow(columns)
+        for r in rows:
+            w.writerow([base64.b64encode(v).decode() if isinstance(v, bytes | bytearray) else v for v in r])
+        return buf.getvalue()
+
+    def cell(v) -> str:
+        if isinstance(v, bytes | bytearray):
+            return f"<{len(v)} bytes>"
+        if isinstance(v, float):
+            return f"{v:.6g}"
+        s = "NULL" if v is None else str(v)
+        return s if len(s) <= 60 else s[:57] + "..."
+
+    shown = [[cell(v) for v in r] for r in rows[:max_rows]]
+    widths = [max([len(c)] + [len(r[i]) for r in shown]) for i, c in enumerate(columns)]
+    lines = [" | ".join(c.ljust(w) for c, w in zip(columns, widths, strict=True)),
+             "-+-".join("-" * w for w in widths)]
+    lines += [" | ".join(v.ljust(w) for v, w in zip(r, widths, strict=True)) for r in shown]
+    more = f"({len(rows)} rows, first {max_rows} shown)" if len(rows) > max_rows else f"({len(rows)} rows)"
+    return "\n".join([*lines, more]) + "\n"

@@ -1,0 +1,536 @@
+"""Contact mining: from one clip's masks, hand poses and events to affordance triplets (paper §III-B).
+
+Per clip and per hand side, for each interaction window (a run of contact events from ``color.json``:
+Grasp → Pickup → carry …, see :func:`membank.ingest.hoi4d.actions.interaction_windows`):
+
+1. **Contact frame** ``t_c``: the first frame of the window that has a valid hand pickle and where the
+   hand mask and the object mask touch after a ``dilation``×``dilation`` dilation (HOI4D masks: hand =
+   that side's palette index, kept only inside the ``kps2D`` box padded by ``hand_box_pad``, which drops
+   stray hand-coloured pixels; object = every object-part index of the category). The contacted object
+   is the connected component of object pixels that the hand overlaps most (parts that touch, like a
+   bucket body and its handle, form one object).
+2. **Contact points** (about ``num_contact_points``, like Robo-ABC's items): the fingertips (``kps2D``)
+   within a finger radius of the object, then farthest-point samples of the hand–object
+   overlap, seeded by those fingertips.
+3. **Unoccluded source frame** ``t_0``: the latest frame before ``t_c`` where no hand pixel (either hand)
+   lies inside the object's box (plus a small margin).
+4. **Carry the points** from ``t_c`` to ``t_0``: lift each with the *object's* depth around it (the pixel
+   itself is usually the hand, a finger's thickness in front), move it with the per-frame object pose
+   when the category is rigid and both frames have exactly one ``objpose`` entry (the object may have
+   moved), else with the ``output.log`` camera poses (static object, moving camera), project with K, and
+   snap onto the object mask of ``t_0``.
+5. **Crop** ``t_0`` square around the object (side = ``crop_scale`` × the box's longer side, at least
+   ``min_crop_fraction`` of the frame height; may pass the border: zero padding), resized to
+   ``crop_size``; contact points are expressed in the stored crop's pixels.
+6. **Keypoints** at ``t_c``: ``keypoints_2d`` = the pickle's ``kps2D``; ``keypoints_3d`` from
+   :func:`lift_keypoints` (or MANO forward kinematics with ``mano_dir``); ``gesture`` =
+   :func:`membank.hand.canonicalize`.
+
+Lifting 2-D joints with depth (:func:`lift_keypoints`): a joint's pixel often shows something else —
+the object in front of a finger that wraps behind it, or background between fingers. So:
+
+- the hand's robust depth ``D`` = median depth of its mask pixels inside the padded ``kps2D`` box;
+- a joint's depth = median depth of *hand-mask* pixels within a small window around it, accepted only
+  when at least 3 such pixels exist and it lies within ``depth_jump`` of ``D``; then
+  ``joint_depth_offset`` is added (joints lie about half a finger's thickness behind the skin);
+- every other joint is placed on its pixel ray at the template bone length (scaled to this hand from
+  the accepted bones) from its already-placed parent along the kinematic chain. Of the two ray
+  solutions, a joint whose pixel shows something in front of the hand (the object it wraps behind)
+  takes the farther one; otherwise the one not in front of the surface seen there and nearest ``D``.
+  A joint with no placed parent (the wrist) gets ``D + joint_depth_offset``.
+
+All lifted joints project exactly onto ``kps2D``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from membank import hand, schema
+from membank.camera import Intrinsics
+from membank.ingest.hoi4d import actions, definitions
+from membank.ingest.hoi4d.clip import Hoi4dClip
+from membank.ingest.hoi4d.pickles import HandPickle, HandPoseError
+
+# Typical adult bone lengths (m) per BONES entry (wrist→CMC/MCP, then along each finger), for lifting.
+_TEMPLATE_BONES = {
+    "thumb": (0.040, 0.035, 0.030, 0.025),
+    "index": (0.090, 0.045, 0.025, 0.022),
+    "middle": (0.088, 0.050, 0.030, 0.024),
+    "ring": (0.082, 0.045, 0.028, 0.023),
+    "pinky": (0.075, 0.035, 0.022, 0.020),
+}
+# Finger radius as a fraction of the wrist–index-MCP distance (≈ 9 mm / 90 mm, generous).
+FINGER_RADIUS_FRACTION = 0.15
+TEMPLATE_BONE_LENGTHS = np.array([length for name in hand.FINGERS for length in _TEMPLATE_BONES[name]])
+
+
+@dataclass(frozen=True)
+class MiningOptions:
+    """Knobs of the contact miner (defaults follow hoi4d-format.md §5)."""
+
+    dilation: int = 5  # px, square kernel for the touch test
+    num_contact_points: int = 5
+    hand_box_pad: float = 0.4  # hand pixels kept inside the kps2D box padded by this fraction
+    occlusion_margin: int = 2  # px around the object box that must be hand-free in the source frame
+    max_lookback: int | None = None  # frames searched back from t_c for the source frame (None = to 0)
+    crop_size: int = 256  # stored crop side (0 = native resolution)
+    crop_scale: float = 1.25  # crop side / object box side
+    min_crop_fraction: float = 150 / 1080  # minimum crop side / frame height
+    depth_jump: float = 0.06  # m, joint depth farther than this from the hand's depth is rejected
+    joint_depth_offset: float = 0.008  # m, joint centre behind the visible skin
+    min_component_pixels: int = 20
+    sides: tuple[str, ...] = ("right", "left")
+    mano_dir: Path | None = None  # MANO_RIGHT/LEFT model folder: 3-D joints by forward kinematics
+
+
+class StageError(Exception):
+    """A failure of one stage of mining a clip (stage name + message naming the file)."""
+
+    def __init__(self, stage: str, message: str) -> None:
+        super().__init__(f"[{stage}] {message}")
+        self.stage = stage
+        self.message = message
+
+
+@contextlib.contextmanager
+def stage(name: str) -> Iterator[None]:
+    """Turn data errors raised inside into :class:`StageError` tagged ``name``."""
+    try:
+        yield
+    except StageError:
+        raise
+    except (ValueError, OSError, KeyError, IndexError) as exc:
+        raise StageError(name, str(exc) or type(exc).__name__) from exc
+
+
+@dataclass
+class MinedClip:
+    """Rows (triplet dicts, see :mod:`membank.schema`) and non-fatal warnings of one clip."""
+
+    rows: list[dict]
+    warnings: list[str]
+
+
+def mine_clip(clip: Hoi4dClip, options: MiningOptions, source: str = "hoi4d", run_id: str = "") -> MinedClip:
+    """All triplets of one clip. Raises :class:`StageError` when the clip cannot be mined at all."""
+    warnings: list[str] = []
+    with stage("open"):
+        category = clip.category
+        num_frames = clip.num_frames
+        K = clip.intrinsics
+    with stage("events"):
+        windows = actions.interaction_windows(clip.events())
+    if not windows:
+        warnings.append(f"clip {clip.id}: no contact events in action/color.json")
+        return MinedClip([], warnings)
+    with stage("hands"):
+        sides = [s for s in options.sides if clip.hand_frames(s)]
+        if not sides:
+            raise StageError("hands", f"clip {clip.id}: no hand pose pickles for any hand under {clip.roots.hands}")
+    rows = []
+    for side in sides:
+        hand_index = category.hand_index(side)
+        if hand_index is None:
+            warnings.append(f"clip {clip.id}: {side} hand poses exist but category {category.name} has no "
+                            f"{side}-hand mask label; skipped")
+            continue
+        pickle_frames = set(clip.hand_frames(side))
+        for window in windows:
+            with stage("contact"):
+                found = _find_contact(clip, side, hand_index, category, window, pickle_frames, options, warnings)
+            if found is None:
+                warnings.append(f"clip {clip.id}: no {side}-hand contact in window '{window.event}' "
+                                f"[{window.start}, {window.end})")
+                continue
+            row = _mine_window(clip, side, category, window, found, K, num_frames, options, source, run_id,
+                               warnings)
+            if row is not None:
+                rows.append(row)
+    return MinedClip(rows, warnings)
+
+
+@dataclass
+class _Contact:
+    frame: int
+    hand: HandPickle
+    hand_mask: np.ndarray  # (H, W) bool
+    component: np.ndarray  # (H, W) bool, the contacted object
+    part_index: int
+
+
+def _find_contact(clip, side, hand_index, category, window, pickle_frames, opt, warnings) -> _Contact | None:
+    import cv2
+
+    kernel = np.ones((opt.dilation, opt.dilation), np.uint8)
+    obj_indices = np.array(category.object_indices, np.uint8)
+    for t in range(window.start, window.end):
+        if t not in pickle_frames or t not in clip.mask_files:
+            continue
+        try:
+            hp = clip.hand(side, t)
+        except HandPoseError as exc:
+            warnings.append(f"skipped frame {t}: {exc}")
+            continue
+        idx = clip.mask(t)
+        hand_mask = _hand_mask(idx, hand_index, hp.kps2d, opt.hand_box_pad)
+        if not hand_mask.any():
+            continue
+        obj = np.isin(idx, obj_indices)
+        hand_d = cv2.dilate(hand_mask.view(np.uint8), kernel).astype(bool)
+        touch = hand_d & cv2.dilate(obj.view(np.uint8), kernel).astype(bool)
+        if not touch.any():
+            continue
+        n, labels = cv2.connectedComponents(obj.view(np.uint8), connectivity=8)
+        near = labels[cv2.dilate(hand_d.view(np.uint8), kernel).astype(bool) & obj]
+        if near.size == 0:
+            continue
+        comp_label = np.bincount(near, minlength=n)[1:].argmax() + 1
+        component = labels == comp_label
+        if component.sum() < opt.min_component_pixels:
+            continue
+        parts = idx[hand_d & component]
+        part = int(np.bincount(parts).argmax()) if parts.size else int(np.bincount(idx[component]).argmax())
+        return _Contact(t, hp, hand_mask, component, part)
+    return None
+
+
+def _hand_mask(idx: np.ndarray, hand_index: int, kps2d: np.ndarray, pad: float) -> np.ndarray:
+    mask = idx == hand_index
+    x0, y0 = kps2d.min(axis=0)
+    x1, y1 = kps2d.max(axis=0)
+    px, py = pad * (x1 - x0) + 2, pad * (y1 - y0) + 2
+    keep = np.zeros_like(mask)
+    h, w = mask.shape
+    xa, ya = int(max(np.floor(x0 - px), 0)), int(max(np.floor(y0 - py), 0))
+    xb, yb = int(min(np.ceil(x1 + px) + 1, w)), int(min(np.ceil(y1 + py) + 1, h))
+    if xb > xa and yb > ya:
+        keep[ya:yb, xa:xb] = True
+    return mask & keep
+
+
+def _mine_window(clip, side, category, window, contact: _Contact, K, num_frames, opt, source, run_id, warnings):
+    import cv2
+
+    t_c = contact.frame
+    with stage("decode"):
+        depth_c = clip.depth([t_c])[t_c]
+    with stage("contact"):
+        uv_c = contact_points(contact.hand_mask, contact.component, contact.hand.kps2d, opt)
+        points_c = _lift_on_object(uv_c, depth_c, contact.component, K)
+    with stage("lift"):
+        kp3d, kp_source = keypoints_3d(contact.hand, side, depth_c, contact.hand_mask, K, opt)
+        gesture = hand.canonicalize(kp3d, side)
+    with stage("source-frame"):
+        found = _find_source_frame(clip, contact, points_c, K, opt)
+    if found is None:
+        warnings.append(f"clip {clip.id}: no unoccluded frame before contact frame {t_c} ({side} hand)")
+        return None
+    t_0, uv_0, comp_0 = found
+    with stage("decode"):
+        rgb = clip.rgb([t_0])[t_0]
+    with stage("crop"):
+        uv_0 = snap_to_mask(uv_0, comp_0)
+        box = square_crop_box(_mask_box(comp_0), K.height, opt)
+        crop = crop_with_padding(rgb, box)
+        mask_crop = crop_with_padding(comp_0.astype(np.uint8) * 255, box)
+        side_px = box[2] - box[0]
+        out_side = opt.crop_size or side_px
+        if out_side != side_px:
+            crop = cv2.resize(crop, (out_side, out_side), interpolation=cv2.INTER_AREA)
+            mask_crop = cv2.resize(mask_crop, (out_side, out_side), interpolation=cv2.INTER_NEAREST)
+        s = out_side / side_px
+        uv_crop = (uv_0 - np.array(box[:2], float) + 0.5) * s - 0.5
+    cid = clip.id
+    return {
+        "triplet_id": schema.triplet_id(source, cid.path, t_c, side),
+        "source": source,
+        "clip": cid.path,
+        "category": category.name,
+        "category_id": category.category_id,
+        "task": clip.task_name,
+        "task_id": cid.task_id,
+        "event": window.event,
+        "hand_side": side,
+        "contact_frame": t_c,
+        "source_frame": t_0,
+        "keypoints_2d": contact.hand.kps2d.astype(np.float32),
+        "keypoints_3d": kp3d.astype(np.float32),
+        "gesture": gesture,
+        "image": schema.encode_png(crop),
+        "image_width": out_side,
+        "image_height": out_side,
+        "crop_box": np.array(box, np.int32),
+        "contact_points": uv_crop.astype(np.float32),
+        "object_mask": schema.encode_png(mask_crop),
+        "intrinsics": K.matrix,
+        "frame_width": K.width,
+        "frame_height": K.height,
+        "camera": cid.camera,
+        "part": category.part_label(contact.part_index),
+        "part_index": contact.part_index,
+        "keypoints_3d_source": kp_source,
+        "window_start": window.start,
+        "window_end": window.end,
+        "run_id": run_id,
+    }
+
+
+def contact_points(hand_mask: np.ndarray, component: np.ndarray, kps2d: np.ndarray, opt: MiningOptions) -> np.ndarray:
+    """``(k, 2)`` contact pixels (u, v) on the object ``component`` at the contact frame (k ≤ num_contact_points)."""
+    import cv2
+
+    kernel = np.ones((opt.dilation, opt.dilation), np.uint8)
+    h, w = component.shape
+    dist, _ = _nearest_pixels(component)
+    # A fingertip keypoint is the finger's centre: it touches when the object is within a finger radius.
+    # It is kept where it is (usually over the object it hides); the source frame snaps it onto the object.
+    palm_px = float(np.linalg.norm(kps2d[hand.INDEX_MCP] - kps2d[hand.WRIST]))
+    reach = opt.dilation // 2 + FINGER_RADIUS_FRACTION * palm_px
+    picked: list[np.ndarray] = []
+    for j in hand.FINGERTIPS:
+        u, v = kps2d[j]
+        iu, iv = int(round(u)), int(round(v))
+        if 0 <= iu < w and 0 <= iv < h and dist[iv, iu] <= reach:
+            p = np.array([u, v], float)
+            if all(np.hypot(*(p - q)) > 2.0 for q in picked):
+                picked.append(p)
+    overlap = cv2.dilate(hand_mask.view(np.uint8), kernel).astype(bool) & component
+    vs, us = np.nonzero(overlap)
+    pool = np.stack([us, vs], axis=1).astype(float)
+    if pool.size == 0 and not picked:
+        # masks touch only after dilation: the object pixels closest to the hand
+        hd = cv2.distanceTransform((~hand_mask).view(np.uint8), cv2.DIST_L2, 3)
+        vs, us = np.nonzero(component)
+        order = np.argsort(hd[vs, us])[: max(opt.num_contact_points * 4, 1)]
+        pool = np.stack([us[order], vs[order]], axis=1).astype(float)
+    picked = picked[: opt.num_contact_points]
+    if pool.size and len(picked) < opt.num_contact_points:
+        picked.extend(_farthest_points(pool, picked, opt.num_contact_points - len(picked)))
+    return np.array(picked, float).reshape(-1, 2)
+
+
+def _farthest_points(pool: np.ndarray, seeds: list[np.ndarray], k: int) -> list[np.ndarray]:
+    out: list[np.ndarray] = []
+    if seeds:
+        d = np.min([np.hypot(*(pool - s).T) for s in seeds], axis=0)
+    else:
+        d = np.hypot(*(pool - pool.mean(axis=0)).T)
+        first = pool[np.argmin(d)]
+        out.append(first)
+        d = np.hypot(*(pool - first).T)
+        k -= 1
+    for _ in range(k):
+        i = int(np.argmax(d))
+        if d[i] < 1.0:
+            break
+        out.append(pool[i])
+        d = np.minimum(d, np.hypot(*(pool - pool[i]).T))
+    return out
+
+
+def _nearest_pixels(mask: np.ndarray):
+    import cv2
+
+    inv = (~mask).view(np.uint8)
+    dist, labels = cv2.distanceTransformWithLabels(inv, cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL)
+    vs, us = np.nonzero(mask)
+    # labels index the zero pixels of `inv` (mask pixels) in raster order, starting at 1
+    lut_u = np.concatenate([[0], us])
+    lut_v = np.concatenate([[0], vs])
+
+    def nearest(u: int, v: int) -> tuple[int, int]:
+        lab = labels[v, u]
+        return int(lut_u[lab]), int(lut_v[lab])
+
+    return dist, nearest
+
+
+def snap_to_mask(uv: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Move each point ``(k, 2)`` that is not on ``mask`` to its nearest mask pixel."""
+    if not mask.any():
+        raise ValueError("cannot snap contact points: the object mask is empty")
+    _, nearest = _nearest_pixels(mask)
+    h, w = mask.shape
+    out = np.array(uv, float).reshape(-1, 2).copy()
+    for i, (u, v) in enumerate(out):
+        iu, iv = int(np.clip(round(u), 0, w - 1)), int(np.clip(round(v), 0, h - 1))
+        inside = 0 <= round(u) < w and 0 <= round(v) < h and mask[iv, iu]
+        if not inside:
+            out[i] = nearest(iu, iv)
+    return out
+
+
+def _lift_on_object(uv: np.ndarray, depth: np.ndarray, component: np.ndarray, K: Intrinsics) -> np.ndarray:
+    """``(k, 3)`` camera-frame points of contact pixels, using object depth near each pixel."""
+    valid = component & (depth > 0)
+    if not valid.any():
+        raise ValueError("the contacted object has no depth readings at the contact frame")
+    fallback = float(np.median(depth[valid]))
+    h, w = depth.shape
+    r = max(3, int(round(0.01 * w)))
+    z = np.empty(len(uv))
+    for i, (u, v) in enumerate(uv):
+        iu, iv = int(round(u)), int(round(v))
+        ys, xs = slice(max(iv - r, 0), min(iv + r + 1, h)), slice(max(iu - r, 0), min(iu + r + 1, w))
+        win = depth[ys, xs][valid[ys, xs]]
+        z[i] = float(np.median(win)) if win.size else fallback
+    return K.deproject(uv, z)
+
+
+def _carry(points_c: np.ndarray, clip: Hoi4dClip, t_c: int, t: int, K: Intrinsics) -> np.ndarray:
+    """Pixels in frame ``t`` of camera-frame points of frame ``t_c``."""
+    if clip.category.articulated is False:
+        pc, p0 = clip.objpose(t_c), clip.objpose(t)
+        if pc is not None and p0 is not None and len(pc) == 1 and len(p0) == 1:
+            local = (points_c - pc[0].t) @ pc[0].R
+            return K.project(local @ p0[0].R.T + p0[0].t)
+    cams = clip.camera_poses()
+    if cams is None:
+        return K.project(points_c)
+    rel = np.linalg.inv(cams[t]) @ cams[t_c]
+    return K.project(points_c @ rel[:3, :3].T + rel[:3, 3])
+
+
+def _find_source_frame(clip: Hoi4dClip, contact: _Contact, points_c, K, opt):
+    import cv2
+
+    category = clip.category
+    obj_indices = np.array(category.object_indices, np.uint8)
+    hand_indices = [i for i in (definitions.RIGHT_HAND_INDEX, category.left_hand_index) if i is not None]
+    stop = 0 if opt.max_lookback is None else max(contact.frame - opt.max_lookback, 0)
+    for t in range(contact.frame - 1, stop - 1, -1):
+        if t not in clip.mask_files:
+            continue
+        idx = clip.mask(t)
+        uv = _carry(points_c, clip, contact.frame, t, K)
+        obj = np.isin(idx, obj_indices)
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(obj.view(np.uint8), connectivity=8)
+        best, best_key = None, None
+        centre = uv.mean(axis=0)
+        for lab in range(1, n):
+            x, y, w, h, area = stats[lab]
+            if area < opt.min_component_pixels:
+                continue
+            dx = max(x - centre[0], 0, centre[0] - (x + w - 1))
+            dy = max(y - centre[1], 0, centre[1] - (y + h - 1))
+            key = (np.hypot(dx, dy), -area)
+            if best_key is None or key < best_key:
+                best, best_key = lab, key
+        if best is None:
+            continue
+        x, y, w, h, _ = stats[best]
+        m = opt.occlusion_margin
+        ys = slice(max(y - m, 0), y + h + m)
+        xs = slice(max(x - m, 0), x + w + m)
+        if np.isin(idx[ys, xs], hand_indices).any():
+            continue
+        return t, uv, labels == best
+    return None
+
+
+def _mask_box(mask: np.ndarray) -> tuple[int, int, int, int]:
+    vs, us = np.nonzero(mask)
+    return int(us.min()), int(vs.min()), int(us.max()) + 1, int(vs.max()) + 1
+
+
+def square_crop_box(box: tuple[int, int, int, int], frame_height: int, opt: MiningOptions) -> tuple[int, ...]:
+    """Square ``(x0, y0, x1, y1)`` around ``box``: side = crop_scale × longer side, ≥ min_crop_fraction × H."""
+    x0, y0, x1, y1 = box
+    side = max(x1 - x0, y1 - y0) * opt.crop_scale
+    side = int(round(max(side, opt.min_crop_fraction * frame_height, 8)))
+    cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
+    xa, ya = int(round(cx - side / 2)), int(round(cy - side / 2))
+    return xa, ya, xa + side, ya + side
+
+
+def crop_with_padding(image: np.ndarray, box: tuple[int, ...]) -> np.ndarray:
+    """``image[y0:y1, x0:x1]`` where the box may pass the border (zeros there)."""
+    x0, y0, x1, y1 = box
+    h, w = image.shape[:2]
+    out = np.zeros((y1 - y0, x1 - x0, *image.shape[2:]), image.dtype)
+    sx0, sy0, sx1, sy1 = max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
+    if sx1 > sx0 and sy1 > sy0:
+        out[sy0 - y0 : sy1 - y0, sx0 - x0 : sx1 - x0] = image[sy0:sy1, sx0:sx1]
+    return out
+
+
+def keypoints_3d(hp: HandPickle, side: str, depth: np.ndarray, hand_mask: np.ndarray, K: Intrinsics,
+                 opt: MiningOptions) -> tuple[np.ndarray, str]:
+    """``(21, 3)`` m camera-frame joints at the contact frame and how they were made ('mano' | 'depth')."""
+    if opt.mano_dir is not None:
+        from membank.ingest.mano import mano_joints
+
+        return mano_joints(opt.mano_dir, hp.pose_coeff, hp.beta, hp.trans, side), "mano"
+    return lift_keypoints(hp.kps2d, depth, hand_mask, K, opt), "depth"
+
+
+def lift_keypoints(kps2d: np.ndarray, depth: np.ndarray, hand_mask: np.ndarray, K: Intrinsics,
+                   opt: MiningOptions | None = None) -> np.ndarray:
+    """Lift ``(21, 2)`` px joints to ``(21, 3)`` m camera-frame joints with depth (see the module docstring).
+
+    Raises ``ValueError`` when the hand mask has no depth readings at all.
+    """
+    opt = opt or MiningOptions()
+    kps = np.asarray(kps2d, float)
+    h, w = depth.shape
+    valid = hand_mask & (depth > 0)
+    x0, y0 = kps.min(axis=0)
+    x1, y1 = kps.max(axis=0)
+    if not valid.any():
+        raise ValueError("cannot lift hand keypoints: no depth readings on the hand mask")
+    D = float(np.median(depth[valid]))
+    r = max(2, int(round(0.06 * max(x1 - x0, y1 - y0))))
+    z = np.full(hand.NUM_JOINTS, np.nan)
+    for j, (u, v) in enumerate(kps):
+        iu, iv = int(round(u)), int(round(v))
+        ys, xs = slice(max(iv - r, 0), min(iv + r + 1, h)), slice(max(iu - r, 0), min(iu + r + 1, w))
+        win = depth[ys, xs][valid[ys, xs]]
+        if win.size >= 3:
+            dj = float(np.median(win))
+            if abs(dj - D) <= opt.depth_jump:
+                z[j] = dj + opt.joint_depth_offset
+    rays = K.deproject(kps, np.ones(hand.NUM_JOINTS))
+    pts = rays * z[:, None]
+    accepted = np.isfinite(z)
+    parents, children = np.array(hand.BONES).T
+    both = accepted[parents] & accepted[children]
+    if both.sum() >= 2:
+        observed = np.linalg.norm(pts[children[both]] - pts[parents[both]], axis=1)
+        scale = float(np.clip(np.median(observed / TEMPLATE_BONE_LENGTHS[both]), 0.6, 1.5))
+    else:
+        scale = 1.0
+    if not accepted[hand.WRIST]:
+        pts[hand.WRIST] = rays[hand.WRIST] * (D + opt.joint_depth_offset)
+    for b, (p, c) in enumerate(hand.BONES):  # parents come before children in BONES
+        if accepted[c]:
+            continue
+        pts[c] = _place_on_ray(rays[c], pts[p], TEMPLATE_BONE_LENGTHS[b] * scale, kps[c], depth, D, opt)
+    return pts
+
+
+def _place_on_ray(ray, parent, length, uv, depth, D, opt) -> np.ndarray:
+    """Point on ``ray`` (z = 1 scaled) at ``length`` from ``parent``: the root not in front of what the pixel
+    shows, nearest the hand depth ``D``; the closest ray point when no root exists."""
+    d = ray / np.linalg.norm(ray)
+    b = float(d @ parent)
+    disc = b * b - float(parent @ parent) + length * length
+    if disc < 0:
+        return d * b
+    roots = [b - np.sqrt(disc), b + np.sqrt(disc)]
+    h, w = depth.shape
+    iu, iv = int(round(uv[0])), int(round(uv[1]))
+    seen = float(depth[iv, iu]) if 0 <= iu < w and 0 <= iv < h else 0.0
+    if seen > 0 and seen < D - opt.joint_depth_offset:
+        # the pixel shows a surface in front of the hand: the joint is hidden behind it
+        return d * max(roots)
+    cands = [lam for lam in roots if lam > 0 and (seen <= 0 or lam * d[2] >= seen - 0.01)]
+    if not cands:
+        cands = [max(roots)]
+    lam = min(cands, key=lambda lam: abs(lam * d[2] - D))
+    return d * lam

@@ -1,0 +1,330 @@
+"""Clip → triplets job runner: parallel, resumable, with a progress bar, a failure log and a summary.
+
+The unit of work is :func:`process_clip`, a pure, picklable function of ``(ClipSpec, IngestOptions)``
+that returns a :class:`ClipResult` (a triplet table or a failure record, never an exception), so any
+engine can run it: :class:`SerialEngine` (in-process), :class:`ProcessPoolEngine` (local processes, the
+default), or a distributed engine implementing :class:`Engine`.
+
+Run state lives in ``BANK/runs/<run-id>/``::
+
+    config.json      what the run was started with
+    done.jsonl       one line per finished clip (ok | failed | empty), written after its rows are in the bank
+    failures.jsonl   {clip, stage, error, time} per failed clip
+    warnings.jsonl   {clip, warning} (skipped malformed pickles, windows without contact, …)
+    summary.json     counts and seconds of the last invocation
+
+Crash safety: rows reach the bank before their clips are marked done, and a bank append is atomic and
+skips triplet ids it already has. Killing the job at any point and running it again therefore yields
+exactly the triplets of an uninterrupted run (the clips that were not marked done are redone, their rows
+deduplicated). Re-running a finished run skips every clip already done.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+import os
+import time
+import traceback
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import asdict, dataclass, field
+from functools import partial
+from pathlib import Path
+from typing import Protocol, TypeVar
+
+import pyarrow as pa
+
+from membank.bank import Bank
+from membank.ingest.contact import MiningOptions, StageError, mine_clip
+from membank.ingest.hoi4d import Hoi4dClip, Hoi4dRoots
+from membank.ingest.hoi4d.paths import ClipId
+
+CONFIG_FILE = "config.json"
+DONE_FILE = "done.jsonl"
+FAILURES_FILE = "failures.jsonl"
+WARNINGS_FILE = "warnings.jsonl"
+SUMMARY_FILE = "summary.json"
+
+T = TypeVar("T")
+R = TypeVar("R")
+
+
+@dataclass(frozen=True)
+class ClipSpec:
+    """Where one clip is: its id and the dataset roots."""
+
+    clip: str
+    roots: Hoi4dRoots
+    source: str = "hoi4d"
+
+
+@dataclass(frozen=True)
+class IngestOptions:
+    """Options of one ingest run (picklable; shipped to workers)."""
+
+    run_id: str
+    mining: MiningOptions = field(default_factory=MiningOptions)
+    shift_raw_masks: bool = True
+
+
+@dataclass
+class ClipResult:
+    """What processing one clip gave: a table of triplets (maybe empty) or a failure."""
+
+    clip: str
+    table: pa.Table | None
+    failure: dict | None
+    warnings: list[str]
+    seconds: float
+    io_seconds: float
+
+    @property
+    def status(self) -> str:
+        if self.failure is not None:
+            return "failed"
+        return "ok" if self.table is not None and self.table.num_rows else "empty"
+
+
+def process_clip(spec: ClipSpec, options: IngestOptions) -> ClipResult:
+    """Mine one clip; every error becomes ``failure = {clip, stage, error}``. Pure: reads files, writes none."""
+    from membank import schema
+
+    t0 = time.perf_counter()
+    clip = None
+    try:
+        try:
+            clip = Hoi4dClip(spec.roots, ClipId.parse(spec.clip), shift_raw_masks=options.shift_raw_masks)
+        except ValueError as exc:
+            raise StageError("open", str(exc)) from exc
+        mined = mine_clip(clip, options.mining, source=spec.source, run_id=options.run_id)
+        try:
+            table = schema.rows_to_table(mined.rows) if mined.rows else None
+        except ValueError as exc:
+            raise StageError("validate", str(exc)) from exc
+        return ClipResult(spec.clip, table, None, mined.warnings, time.perf_counter() - t0,
+                          clip.io_seconds)
+    except StageError as exc:
+        failure = {"clip": spec.clip, "stage": exc.stage, "error": exc.message}
+    except Exception as exc:  # a bug or an unforeseen file problem must not stop the job
+        failure = {"clip": spec.clip, "stage": "internal", "error": f"{type(exc).__name__}: {exc}",
+                   "traceback": traceback.format_exc(limit=8)}
+    return ClipResult(spec.clip, None, failure, [], time.perf_counter() - t0, clip.io_seconds if clip else 0.0)
+
+
+# ---------------------------------------------------------------------- engines
+class Engine(Protocol):
+    """Runs ``fn`` over ``items`` and yields results as they finish (any order)."""
+
+    def map_unordered(self, fn: Callable[[T], R], items: Sequence[T]) -> Iterator[R]: ...
+
+    def close(self) -> None: ...
+
+
+class SerialEngine:
+    """In this process, one item after another (debugging, tests, ``--workers 1``)."""
+
+    def map_unordered(self, fn: Callable[[T], R], items: Sequence[T]) -> Iterator[R]:
+        for item in items:
+            yield fn(item)
+
+    def close(self) -> None:
+        pass
+
+
+class ProcessPoolEngine:
+    """Local worker processes (forkserver: workers start clean, without the parent's threads)."""
+
+    def __init__(self, workers: int) -> None:
+        import multiprocessing as mp
+
+        self.workers = max(1, workers)
+        self._pool = ProcessPoolExecutor(self.workers, mp_context=mp.get_context("forkserver"))
+
+    def map_unordered(self, fn: Callable[[T], R], items: Sequence[T]) -> Iterator[R]:
+        pending: set[Future] = set()
+        queue = iter(items)
+        # keep a bounded number in flight so results stream back and memory stays flat
+        for item in queue:
+            pending.add(self._pool.submit(fn, item))
+            if len(pending) >= 2 * self.workers:
+                break
+        while pending:
+            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in done:
+                nxt = next(queue, None)
+                if nxt is not None:
+                    pending.add(self._pool.submit(fn, nxt))
+                yield fut.result()
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=False, cancel_futures=True)
+
+
+def make_engine(workers: int) -> Engine:
+    return SerialEngine() if workers <= 1 else ProcessPoolEngine(workers)
+
+
+# ---------------------------------------------------------------------- runs
+@dataclass
+class RunSummary:
+    run_id: str
+    clips_total: int = 0
+    clips_ok: int = 0
+    clips_empty: int = 0
+    clips_failed: int = 0
+    clips_skipped: int = 0
+    triplets_added: int = 0
+    triplets_duplicate: int = 0
+    seconds: float = 0.0
+    io_seconds: float = 0.0
+    worker_seconds: float = 0.0
+    interrupted: bool = False
+
+    def line(self) -> str:
+        return (
+            f"run {self.run_id}: {self.clips_ok} ok, {self.clips_empty} without triplets, {self.clips_failed} failed, "
+            f"{self.clips_skipped} skipped (done before); {self.triplets_added} triplets added "
+            f"({self.triplets_duplicate} already in the bank); {self.seconds:.1f} s"
+            + (" — INTERRUPTED, run again to resume" if self.interrupted else "")
+        )
+
+
+def select_clips(
+    roots: Hoi4dRoots,
+    clips_file: str | os.PathLike | None = None,
+    categories: Iterable[str] | None = None,
+    limit: int | None = None,
+) -> list[ClipId]:
+    """Clips to process: those listed in ``clips_file`` (a release.txt-style list) or found under the roots,
+    filtered by category names/ids, first ``limit``."""
+    from membank.ingest.hoi4d.definitions import category_ids_for
+    from membank.ingest.hoi4d.paths import read_clip_list
+
+    clips = read_clip_list(clips_file) if clips_file else roots.find_clips()
+    if categories:
+        wanted = category_ids_for(list(categories))
+        clips = [c for c in clips if c.category_id in wanted]
+    if limit is not None:
+        clips = clips[: max(limit, 0)]
+    return clips
+
+
+def run_ingest(
+    bank_path: str | os.PathLike,
+    roots: Hoi4dRoots,
+    clips: Sequence[ClipId],
+    options: IngestOptions,
+    workers: int = 1,
+    engine: Engine | None = None,
+    source: str = "hoi4d",
+    flush_rows: int = 256,
+    progress: bool = True,
+    config: dict | None = None,
+) -> RunSummary:
+    """Process ``clips`` into the bank at ``bank_path`` (created if missing), resuming ``options.run_id``."""
+    from tqdm import tqdm
+
+    t_start = time.perf_counter()
+    bank = Bank.create(bank_path, exist_ok=True)
+    run_dir = bank.run_dir(options.run_id)
+    done = _read_done(run_dir / DONE_FILE)
+    config_path = run_dir / CONFIG_FILE
+    if not config_path.exists():
+        _write_json(config_path, {"run_id": options.run_id, "started": _now(), "roots": roots.describe(),
+                                  "mining": _jsonable(asdict(options.mining)), **(config or {})})
+    summary = RunSummary(options.run_id, clips_total=len(clips))
+    todo = [c for c in clips if str(c) not in done]
+    summary.clips_skipped = len(clips) - len(todo)
+    specs = [ClipSpec(str(c), roots, source) for c in todo]
+    engine = engine or make_engine(workers)
+    buffer: list[ClipResult] = []
+    buffered_rows = 0
+    bar = tqdm(total=len(specs), unit="clip", desc="ingest", disable=not progress, dynamic_ncols=True)
+
+    def flush() -> None:
+        nonlocal buffered_rows
+        tables = [r.table for r in buffer if r.table is not None and r.table.num_rows]
+        if tables:
+            result = bank.append(pa.concat_tables(tables, promote_options="permissive"), options.run_id)
+            summary.triplets_added += result.appended
+            summary.triplets_duplicate += result.skipped
+        # only now, with the rows in the bank, are these clips done
+        _append_jsonl(run_dir / DONE_FILE, [
+            {"clip": r.clip, "status": r.status, "triplets": r.table.num_rows if r.table is not None else 0}
+            for r in buffer
+        ])
+        buffer.clear()
+        buffered_rows = 0
+
+    try:
+        for result in engine.map_unordered(partial(process_clip, options=options), specs):
+            summary.worker_seconds += result.seconds
+            summary.io_seconds += result.io_seconds
+            if result.warnings:
+                _append_jsonl(run_dir / WARNINGS_FILE, [{"clip": result.clip, "warning": w} for w in result.warnings])
+            if result.failure is not None:
+                summary.clips_failed += 1
+                _append_jsonl(run_dir / FAILURES_FILE, [{**result.failure, "time": _now()}])
+                bar.write(f"FAILED {result.clip} [{result.failure['stage']}]: {result.failure['error']}")
+            elif result.status == "ok":
+                summary.clips_ok += 1
+            else:
+                summary.clips_empty += 1
+            buffer.append(result)
+            buffered_rows += result.table.num_rows if result.table is not None else 0
+            if buffered_rows >= flush_rows:
+                flush()
+            bar.update(1)
+            bar.set_postfix(triplets=summary.triplets_added + buffered_rows, failed=summary.clips_failed)
+        flush()
+    except KeyboardInterrupt:
+        summary.interrupted = True
+        flush()
+    finally:
+        bar.close()
+        engine.close()
+        summary.seconds = time.perf_counter() - t_start
+        _write_json(run_dir / SUMMARY_FILE, {**asdict(summary), "finished": _now()})
+        bank.record_run(options.run_id, last_summary={k: v for k, v in asdict(summary).items() if k != "run_id"})
+    return summary
+
+
+def _read_done(path: Path) -> set[str]:
+    done = set()
+    if path.exists():
+        for line in path.read_text().splitlines():
+            try:
+                done.add(json.loads(line)["clip"])
+            except (json.JSONDecodeError, KeyError, TypeError):
+                continue  # a line cut short by a crash: that clip is simply redone
+    return done
+
+
+def _append_jsonl(path: Path, records: list[dict]) -> None:
+    if not records:
+        return
+    with open(path, "a") as fh:
+        fh.write("".join(json.dumps(r) + "\n" for r in records))
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
+def _write_json(path: Path, obj: dict) -> None:
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(obj, indent=2) + "\n")
+    os.replace(tmp, path)
+
+
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {k: _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+def _now() -> str:
+    return dt.datetime.now(dt.UTC).isoformat(timespec="seconds")
