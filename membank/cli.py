@@ -11,6 +11,7 @@ from importlib.metadata import entry_points
 import typer
 
 from membank import __version__, cli_curate
+from membank.ingest import cli as ingest_cli
 
 app = typer.Typer(
     name="membank",
@@ -35,6 +36,7 @@ def _root(
 
 
 cli_curate.register(app)
+ingest_cli.register(app)
 
 
 def _register_plugins(target: typer.Typer) -> None:
