@@ -109,8 +109,8 @@ def inverse_kinematics(
     T_base_flange: np.ndarray,
     seed: np.ndarray | None = None,
     *,
-    restarts: int = 24,
-    max_iterations: int = 150,
+    restarts: int = 48,
+    max_iterations: int = 200,
     position_tolerance: float = 1e-4,
     rotation_tolerance: float = 1e-3,
     rng: np.random.Generator | int | None = 0,
@@ -136,17 +136,27 @@ def inverse_kinematics(
     return sols[np.argmin(np.abs(sols - seed) @ np.array([2.0, 2.0, 2.0, 1.0, 1.0, 1.0]))]
 
 
+def _dls_step(J: np.ndarray, err: np.ndarray, damping: float) -> np.ndarray:
+    JJt = J @ np.swapaxes(J, -1, -2) + damping * np.eye(6)
+    return np.einsum("nji,nj->ni", J, np.linalg.solve(JJt, err[..., None])[..., 0])
+
+
 def _solve_batch(T_target, seeds, iterations, pos_tol, rot_tol) -> np.ndarray:
     q = seeds.copy()
     damping = 1e-2
     for _ in range(iterations):
         err = _pose_error(T_target, forward_kinematics(q))
         ok = (np.linalg.norm(err[:, :3], axis=1) < pos_tol) & (np.linalg.norm(err[:, 3:], axis=1) < rot_tol)
-        if ok.any() and (ok.all() or len(q) == 1):
+        # A handful of converged restarts is enough to pick the one nearest the seed.
+        if ok.sum() >= min(4, len(q)):
             break
         J = jacobian(q)
-        JJt = J @ np.swapaxes(J, -1, -2) + damping * np.eye(6)
-        dq = np.einsum("nji,nj->ni", J, np.linalg.solve(JJt, err[..., None])[..., 0])
+        dq = _dls_step(J, err, damping)
+        # Active set: a joint pressed against a limit that the step pushes further out is frozen, and the
+        # step is recomputed with the others, so clamping does not stall the solver at the limit.
+        blocked = ((q <= JOINT_LOWER + 1e-9) & (dq < 0)) | ((q >= JOINT_UPPER - 1e-9) & (dq > 0))
+        if blocked.any():
+            dq = _dls_step(J * ~blocked[:, None, :], err, damping)
         # Cap the step so the linearisation stays valid, then clamp into the limits.
         scale = np.minimum(1.0, 0.5 / np.maximum(np.abs(dq).max(axis=1), 1e-12))[:, None]
         q = np.clip(q + dq * scale, JOINT_LOWER, JOINT_UPPER)

@@ -1,0 +1,127 @@
+import numpy as np
+import pytest
+
+from pipeline.candidates import CandidateConfig, candidates_from_graspnet, generate_candidates, nms
+from pipeline.grasp import Grasp, grasps_to_array, orientation_distance
+from pipeline.observation import Observation
+from pipeline.robot.execute import execute_grasp
+from pipeline.robot.sim import SimSR3
+
+from .conftest import CAMERA, T_WORLD_CAM, render
+
+# Small enough for a shared 2-core machine; the defaults sample 4–8× more.
+FAST = CandidateConfig(num_seeds=16, num_angles=6, approach_tilts=(0.0, 30.0), approach_azimuths=4,
+                       depths=(0.02, 0.035), max_candidates=20)
+
+
+def observe(scene, body=None):
+    rgb, depth, seg = render(scene.client, CAMERA, T_WORLD_CAM)
+    return Observation(rgb, depth, CAMERA, T_base_cam=T_WORLD_CAM), (seg == body if body is not None else None)
+
+
+def to_base(points_cam):
+    return np.asarray(points_cam) @ T_WORLD_CAM[:3, :3].T + T_WORLD_CAM[:3, 3]
+
+
+@pytest.mark.parametrize("shape", ["box", "cylinder"])
+def test_candidates_on_a_primitive_include_one_that_lifts_it(scene, shape):
+    if shape == "box":
+        body = scene.box([0.45, 0.02, 0.04], [0.025, 0.035, 0.04], yaw=0.4)
+    else:
+        body = scene.cylinder([0.45, 0.0, 0.05], 0.03, 0.10)
+    scene.settle(60)
+    obs, mask = observe(scene, body)
+    grasps = generate_candidates(obs, FAST, object_mask=mask)
+    assert grasps
+    scores = [g.score for g in grasps]
+    assert scores == sorted(scores, reverse=True)
+    assert all(0 < g.width <= 0.12 for g in grasps)
+    centre = np.asarray(scene.p.getBasePositionAndOrientation(body, physicsClientId=scene.client)[0])
+    assert np.all(np.linalg.norm(to_base([g.t for g in grasps]) - centre, axis=1) < 0.1)
+    robot = SimSR3(scene.client)
+    state = scene.p.saveState(physicsClientId=scene.client)
+    outcomes = []
+    for g in grasps[:3]:
+        scene.p.restoreState(state, physicsClientId=scene.client)
+        outcomes.append(execute_grasp(robot, robot.gripper, g, T_WORLD_CAM,
+                                      object_height=lambda: scene.height(body)).outcome)
+        if outcomes[-1] == "success":
+            break
+    assert "success" in outcomes, outcomes
+
+
+def test_the_object_mask_keeps_seeds_on_the_target_and_the_rest_as_obstacles(scene):
+    a = scene.box([0.45, -0.08, 0.04], [0.02, 0.03, 0.04])
+    b = scene.cylinder([0.45, 0.08, 0.05], 0.03, 0.10)
+    scene.settle(30)
+    obs, mask = observe(scene, b)
+    grasps = generate_candidates(obs, FAST, object_mask=mask)
+    assert grasps
+    centres = to_base([g.t for g in grasps])
+    assert np.all(np.linalg.norm(centres[:, :2] - [0.45, 0.08], axis=1) < 0.06)
+    box_y = scene.p.getBasePositionAndOrientation(a, physicsClientId=scene.client)[0][1]
+    assert np.all(np.abs(centres[:, 1] - box_y) > 0.08)
+
+
+def test_gaussian_attention_pulls_candidates_to_the_contact_point(scene):
+    scene.box([0.45, 0.0, 0.03], [0.02, 0.10, 0.03])  # a long bar along base y
+    scene.settle(30)
+    obs, _ = observe(scene)
+    end = np.linalg.inv(T_WORLD_CAM) @ [0.45, 0.08, 0.06, 1.0]
+    grasps = generate_candidates(obs, FAST, attention_center=end[:3], attention_sigma=0.02)
+    assert grasps
+    assert np.linalg.norm(to_base(grasps[0].t) - [0.45, 0.08, 0.06]) < 0.04
+    assert grasps[0].extras["terms"]["attention"] > 0.1
+
+
+def test_an_empty_table_gives_no_candidates(scene):
+    obs, _ = observe(scene)
+    assert generate_candidates(obs, FAST) == []
+
+
+def test_a_depth_image_without_readings_is_a_clear_error():
+    obs = Observation(np.zeros((CAMERA.height, CAMERA.width, 3), np.uint8),
+                      np.zeros((CAMERA.height, CAMERA.width), np.float32), CAMERA)
+    with pytest.raises(ValueError, match="no depth points"):
+        generate_candidates(obs, FAST)
+
+
+def _grasp(t, yaw, score, width=0.05):
+    """Approach along camera +z, closing axis turned by ``yaw`` about it."""
+    a = np.array([0.0, 0.0, 1.0])
+    y = np.array([np.cos(yaw), np.sin(yaw), 0.0])
+    return Grasp(t=t, R=np.column_stack([a, y, np.cross(a, y)]), width=width, score=score)
+
+
+def test_nms_keeps_the_best_and_drops_near_duplicates():
+    g = [
+        _grasp([0, 0, 0.5], 0.0, 0.9),
+        _grasp([0.01, 0, 0.5], 0.1, 0.8),  # 1 cm, 6°: duplicate of the first
+        _grasp([0.01, 0, 0.5], np.pi / 2, 0.7),  # same place, 90° turned: kept
+        _grasp([0.2, 0, 0.5], 0.0, 0.6),  # far away: kept
+        _grasp([0.0, 0, 0.5], np.pi + 0.05, 0.5),  # the first's 180° twin: duplicate
+    ]
+    kept = nms(g, 0.03, 30.0)
+    assert [k.score for k in kept] == [0.9, 0.7, 0.6]
+    for i in range(len(kept)):
+        for j in range(i + 1, len(kept)):
+            far = np.linalg.norm(kept[i].t - kept[j].t) >= 0.03
+            assert far or orientation_distance(kept[i].R, kept[j].R) >= np.radians(30)
+
+
+def test_graspnet_output_slot(tmp_path):
+    g = [_grasp([0, 0, 0.5], 0.0, 0.4, width=0.14), _grasp([0.1, 0, 0.5], 0.0, 0.9)]
+    arr = grasps_to_array(g).astype(np.float32)  # graspnetAPI saves float32
+    path = tmp_path / "gg.npy"
+    np.save(path, arr)
+    out = candidates_from_graspnet(path)
+    assert [round(x.score, 3) for x in out] == [0.9, 0.4]
+    assert out[1].width == pytest.approx(0.12)  # clipped to the gripper
+    weighted = candidates_from_graspnet(arr, attention_center=np.array([0.0, 0.0, 0.5]), attention_sigma=0.03)
+    assert weighted[0].t[0] == pytest.approx(0.0)
+    bad = tmp_path / "bad.npy"
+    bad.write_text("not numpy")
+    with pytest.raises(ValueError, match="bad.npy"):
+        candidates_from_graspnet(bad)
+    with pytest.raises(ValueError, match="17"):
+        candidates_from_graspnet(np.zeros((3, 5)))

@@ -1,0 +1,97 @@
+import numpy as np
+import pytest
+
+from pipeline.robot import sr3
+
+
+def test_flange_at_zero_and_arm_horizontal_match_the_reference():
+    np.testing.assert_allclose(sr3.forward_kinematics(np.zeros(6))[:3, 3], [0.0, 0.136, 1.0175], atol=1e-9)
+    np.testing.assert_allclose(sr3.forward_kinematics(np.zeros(6))[:3, :3], np.eye(3), atol=1e-12)
+    q = np.zeros(6)
+    q[1] = np.pi / 2
+    np.testing.assert_allclose(sr3.forward_kinematics(q)[:3, 3], [0.6835, 0.136, 0.334], atol=1e-9)
+
+
+def test_reach_is_about_070m():
+    # The reference's figure: arm stretched horizontally, flange √(0.6835² + 0.136²) from the joint-1 axis.
+    q = np.zeros(6)
+    q[1] = np.pi / 2
+    p = sr3.forward_kinematics(q)[:3, 3]
+    assert np.hypot(p[0], p[1]) == pytest.approx(sr3.NOMINAL_REACH, abs=0.01)
+    rng = np.random.default_rng(3)
+    q = rng.uniform(sr3.JOINT_LOWER, sr3.JOINT_UPPER, size=(20000, 6))
+    p = sr3.forward_kinematics(q)[:, :3, 3]
+    assert 0.68 < np.linalg.norm(p - [0.0, 0.0, sr3.SHOULDER_HEIGHT], axis=1).max() < 0.75
+
+
+def test_jacobian_matches_finite_differences():
+    q = np.array([0.3, -0.4, 0.9, 0.2, -1.1, 0.5])
+    J = sr3.jacobian(q)
+    eps = 1e-6
+    for i in range(6):
+        d = np.zeros(6)
+        d[i] = eps
+        dp = (sr3.forward_kinematics(q + d)[:3, 3] - sr3.forward_kinematics(q - d)[:3, 3]) / (2 * eps)
+        np.testing.assert_allclose(J[:3, i], dp, atol=1e-7)
+
+
+def test_ik_solves_reachable_poses_and_never_leaves_the_limits():
+    rng = np.random.default_rng(0)
+    solved = 0
+    for _ in range(12):
+        # Targets from configurations pressed against the limits, where an unclamped solver wanders out.
+        q_true = rng.uniform(sr3.JOINT_LOWER, sr3.JOINT_UPPER)
+        edge = rng.random(6) < 0.5
+        q_true[edge] = np.where(rng.random(edge.sum()) < 0.5, sr3.JOINT_LOWER[edge], sr3.JOINT_UPPER[edge]) * 0.99
+        T = sr3.forward_kinematics(q_true)
+        q = sr3.inverse_kinematics(T, seed=rng.uniform(sr3.JOINT_LOWER, sr3.JOINT_UPPER))
+        if q is None:
+            continue
+        solved += 1
+        assert sr3.within_limits(q, tol=0.0)
+        np.testing.assert_allclose(sr3.forward_kinematics(q)[:3, 3], T[:3, 3], atol=2e-4)
+        np.testing.assert_allclose(sr3.forward_kinematics(q)[:3, :3], T[:3, :3], atol=2e-3)
+    assert solved >= 10
+
+
+def test_ik_answers_are_inside_the_limits_even_for_arbitrary_targets():
+    rng = np.random.default_rng(1)
+    for _ in range(10):
+        T = np.eye(4)
+        T[:3, :3] = sr3.Rotation.random(random_state=rng.integers(1 << 31)).as_matrix()
+        T[:3, 3] = rng.uniform([-0.7, -0.7, -0.2], [0.7, 0.7, 1.0])
+        q = sr3.inverse_kinematics(T, restarts=8)
+        assert q is None or sr3.within_limits(q, tol=0.0)
+
+
+def test_ik_refuses_a_pose_beyond_reach():
+    T = np.eye(4)
+    T[:3, 3] = [0.9, 0.0, 0.3]
+    assert sr3.inverse_kinematics(T, restarts=8) is None
+
+
+def test_home_points_the_tool_down():
+    T = sr3.forward_kinematics(sr3.HOME_Q) @ sr3.T_FLANGE_TCP
+    np.testing.assert_allclose(T[:3, 2], [0.0, 0.0, -1.0], atol=1e-9)
+    assert sr3.within_limits(sr3.HOME_Q)
+
+
+def test_urdf_matches_the_numpy_kinematics_and_limits():
+    import pybullet as p
+
+    from pipeline.robot.sim import SimSR3
+
+    robot = SimSR3()
+    try:
+        for k, j in enumerate(robot.arm_joints):
+            info = p.getJointInfo(robot.body, j, physicsClientId=robot.client)
+            assert info[8] == pytest.approx(sr3.JOINT_LOWER[k]) and info[9] == pytest.approx(sr3.JOINT_UPPER[k])
+            assert info[10] == pytest.approx(sr3.JOINT_EFFORT[k])
+        q = np.array([0.4, -0.7, 1.1, -0.3, 0.8, 1.9])
+        robot.reset(q)
+        state = p.getLinkState(robot.body, robot.tcp_link, computeForwardKinematics=True, physicsClientId=robot.client)
+        np.testing.assert_allclose(state[4], robot.tcp_pose()[:3, 3], atol=1e-6)
+        R = np.array(p.getMatrixFromQuaternion(state[5])).reshape(3, 3)
+        np.testing.assert_allclose(R, robot.tcp_pose()[:3, :3], atol=1e-6)
+    finally:
+        robot.close()
