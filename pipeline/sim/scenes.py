@@ -1,0 +1,270 @@
+"""Episode scenes: a table in front of the simulated SR3, a static RGB-D camera, and seeded object layouts.
+
+Layout (PyBullet world = the robot's base frame, z up, metres)::
+
+            camera (0.84, 0, 0.50), looking at (0.44, 0, 0)
+                         │
+      ┌──────── table top z = 0, x ∈ [0.10, 1.00], y ∈ [−0.55, 0.55] ────────┐
+      │   target in x ∈ [0.33, 0.55], y ∈ [−0.17, 0.17]; others x ∈ [0.28, 0.62], │
+      │   y ∈ [−0.22, 0.22]; footprints (x–y boxes + 15 mm) never overlap      │
+      └────────────────────────────────────────────────────────────────────────┘
+    SR3 base at the origin, facing +x
+
+The camera sits across the table from the robot, as the paper's statically mounted camera that sees both
+the scene and the person's hands; ``T_base_cam`` is known exactly. A user stands at the robot's left
+(+y) to point (see :mod:`pipeline.sim.gestures`).
+
+Scenes: ``single`` (the task's object alone) and ``clutter`` (the task's object plus 2–5 distractors of
+other categories, so 3–6 objects). Every object is a fresh sample of the synthetic world's parameter
+ranges and colours, drawn from the episode's own generator: the ingested clips were rendered from other
+seeds, so the instances and colours here were not in the bank. Unseen categories (the catalogue's
+'unseen' split) appear as targets of their own tasks and as distractors.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from membank.camera import Intrinsics
+from pipeline.observation import Observation
+from pipeline.sim.tasks import Task
+
+SCENE_KINDS = ("single", "clutter")
+TABLE_Z = 0.0
+TABLE_CENTRE = (0.55, 0.0)
+TABLE_HALF = (0.45, 0.55, 0.025)
+TABLE_RGBA = (0.78, 0.74, 0.66, 1.0)
+WORKSPACE_X = (0.33, 0.55)
+WORKSPACE_Y = (-0.17, 0.17)
+# Distractors may stand a little outside the target's workspace (still on the table, mostly in reach).
+CLUTTER_X = (0.28, 0.62)
+CLUTTER_Y = (-0.22, 0.22)
+CAMERA_EYE = (0.84, 0.0, 0.50)
+CAMERA_TARGET = (0.44, 0.0, 0.0)
+# A 640×480 RGB-D camera of the RealSense D435 class (≈ 56° horizontal field of view).
+CAMERA_INTRINSICS = Intrinsics(fx=600.0, fy=600.0, cx=319.5, cy=239.5, width=640, height=480)
+CLUTTER_OBJECTS = (3, 6)
+MIN_VISIBLE_PART_PIXELS = 80
+MIN_GAP = 0.015
+SETTLE_SECONDS = 0.6
+MAX_LAYOUT_TRIES = 12
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    """How scenes are built.
+
+    Attributes:
+        intrinsics: the camera.
+        clutter_objects: (min, max) objects in a cluttered scene, target included.
+        with_robot: load the simulated SR3 into the scene's client (needed to execute).
+        min_visible_part_pixels: a layout where the intended part shows fewer pixels is redrawn (a person
+            cannot point at what the camera does not see).
+    """
+
+    intrinsics: Intrinsics = CAMERA_INTRINSICS
+    clutter_objects: tuple[int, int] = CLUTTER_OBJECTS
+    with_robot: bool = True
+    min_visible_part_pixels: int = MIN_VISIBLE_PART_PIXELS
+
+
+@dataclass
+class Scene:
+    """A built scene in its own PyBullet DIRECT client.
+
+    Attributes:
+        client: PyBullet client id.
+        camera: :class:`pipeline.sim.render.Camera` (``T_world_cam`` = ``T_base_cam``: world is the base frame).
+        task: the task the scene was built for.
+        target: the task's object (:class:`pipeline.sim.objects.SpawnedObject`).
+        objects: every object, target first.
+        robot: the :class:`pipeline.robot.sim.SimSR3`, or None.
+        table: the table's body id.
+        tries: how many layouts were drawn before one showed the intended part.
+    """
+
+    client: int
+    camera: object
+    task: Task
+    target: object
+    objects: list = field(default_factory=list)
+    robot: object | None = None
+    table: int = -1
+    tries: int = 1
+
+    @property
+    def T_base_cam(self) -> np.ndarray:
+        return np.asarray(self.camera.T_world_cam, dtype=np.float64)
+
+    def render(self):
+        """:class:`pipeline.sim.render.RenderedFrame` of the camera now."""
+        from pipeline.sim.render import render
+
+        return render(self.client, self.camera)
+
+    def observe(self) -> tuple[Observation, object]:
+        """The observation the runtime gets (with scoring masks), and the raw rendered frame."""
+        frame = self.render()
+        object_masks, part_masks = {}, {}
+        for i, obj in enumerate(self.objects):
+            name = obj.model.category if i == 0 else f"{obj.model.category}#{i}"
+            object_masks[name] = obj.mask(frame.body)
+            if i == 0:
+                part_masks.update(obj.part_masks(frame.body, frame.link))
+        obs = Observation(
+            color=frame.rgb,
+            depth=frame.depth,
+            intrinsics=self.camera.intrinsics,
+            T_base_cam=self.T_base_cam,
+            object_masks=object_masks,
+            part_masks=part_masks,
+        )
+        return obs, frame
+
+    def part_mask(self, frame) -> np.ndarray:
+        """``(H, W)`` bool pixels of the intended part of the target in ``frame``."""
+        return self.target.part_mask(self.task.part, frame.body, frame.link)
+
+    def part_points(self) -> np.ndarray:
+        """``(N, 3)`` corners of the intended part's primitives, world (= base) frame, now."""
+        T = self.target.pose()
+        corners = np.concatenate([s.corners() for s in self.target.model.part(self.task.part).shapes])
+        return corners @ T[:3, :3].T + T[:3, 3]
+
+    def close(self) -> None:
+        import pybullet as p
+
+        if p.isConnected(self.client):
+            p.disconnect(self.client)
+
+
+def _footprint(model, x: float, y: float, yaw: float, gap: float = 0.0) -> np.ndarray:
+    """``(4, 2)`` corners of the object's x–y bounding box (grown by ``gap``) at a table pose."""
+    lo, hi = model.bounds()
+    lo, hi = lo[:2] - gap / 2, hi[:2] + gap / 2
+    box = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])
+    c, s = np.cos(yaw), np.sin(yaw)
+    return box @ np.array([[c, s], [-s, c]]) + (x, y)
+
+
+def _overlap(a: np.ndarray, b: np.ndarray) -> bool:
+    """Separating-axis test of two convex quads ``(4, 2)``."""
+    for quad in (a, b):
+        for i in range(4):
+            edge = quad[(i + 1) % 4] - quad[i]
+            axis = np.array([-edge[1], edge[0]])
+            pa, pb = a @ axis, b @ axis
+            if pa.max() < pb.min() or pb.max() < pa.min():
+                return False
+    return True
+
+
+def _pose(x: float, y: float, yaw: float, z: float = TABLE_Z + 0.002) -> np.ndarray:
+    c, s = np.cos(yaw), np.sin(yaw)
+    T = np.eye(4)
+    T[:3, :3] = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
+    T[:3, 3] = (x, y, z)
+    return T
+
+
+def _place(models: list, rng: np.random.Generator, tries: int = 100) -> list[tuple[float, float, float]] | None:
+    """Table poses ``(x, y, yaw)`` whose footprints do not overlap: the first model (the target) centred in
+    the workspace, the others anywhere in the clutter area; None when they do not fit."""
+    placed: list[np.ndarray] = []
+    poses = []
+    for i, model in enumerate(models):
+        xs, ys = (WORKSPACE_X, WORKSPACE_Y) if i == 0 else (CLUTTER_X, CLUTTER_Y)
+        for _ in range(tries):
+            x, y, yaw = rng.uniform(*xs), rng.uniform(*ys), rng.uniform(-np.pi, np.pi)
+            quad = _footprint(model, x, y, yaw, MIN_GAP)
+            if not any(_overlap(quad, q) for q in placed):
+                placed.append(quad)
+                poses.append((x, y, yaw))
+                break
+        else:
+            return None
+    return poses
+
+
+def _table(client: int) -> int:
+    import pybullet as p
+
+    col = p.createCollisionShape(p.GEOM_BOX, halfExtents=TABLE_HALF, physicsClientId=client)
+    vis = p.createVisualShape(p.GEOM_BOX, halfExtents=TABLE_HALF, rgbaColor=TABLE_RGBA, physicsClientId=client)
+    body = p.createMultiBody(0.0, col, vis, [TABLE_CENTRE[0], TABLE_CENTRE[1], TABLE_Z - TABLE_HALF[2]],
+                             physicsClientId=client)
+    p.changeDynamics(body, -1, lateralFriction=0.8, physicsClientId=client)
+    return body
+
+
+def _upright(obj, max_tilt_deg: float = 25.0) -> bool:
+    return float(obj.pose()[2, 2]) > np.cos(np.radians(max_tilt_deg))
+
+
+def _in_workspace(obj, margin: float = 0.04) -> bool:
+    x, y = obj.pose()[:2, 3]
+    return (WORKSPACE_X[0] - margin <= x <= WORKSPACE_X[1] + margin) and (
+        WORKSPACE_Y[0] - margin <= y <= WORKSPACE_Y[1] + margin
+    )
+
+
+def build_scene(task: Task, kind: str, rng: np.random.Generator, config: SceneConfig | None = None) -> Scene:
+    """A seeded scene for ``task``: objects sampled, placed, settled, the intended part in view.
+
+    Args:
+        task: the task (its category is the target object).
+        kind: 'single' | 'clutter'.
+        rng: the episode's generator (all sampling comes from it).
+        config: scene knobs.
+
+    Raises:
+        ValueError: unknown kind; RuntimeError when no layout in :data:`MAX_LAYOUT_TRIES` shows the part.
+    """
+    import pybullet as p
+
+    from pipeline.sim.catalog import categories
+    from pipeline.sim.objects import build_object
+    from pipeline.sim.render import Camera
+
+    if kind not in SCENE_KINDS:
+        raise ValueError(f"unknown scene kind {kind!r}; expected one of {SCENE_KINDS}")
+    cfg = config or SceneConfig()
+    others = [c for c in categories() if c != task.category]
+    client = p.connect(p.DIRECT)
+    try:
+        p.setGravity(0, 0, -9.81, physicsClientId=client)
+        table = _table(client)
+        camera = Camera.look_at(cfg.intrinsics, CAMERA_EYE, CAMERA_TARGET)
+        robot = None
+        if cfg.with_robot:
+            from pipeline.robot.sim import SimSR3
+
+            robot = SimSR3(client)
+        for attempt in range(1, MAX_LAYOUT_TRIES + 1):
+            if kind == "single":
+                names = [task.category]
+            else:
+                n = int(rng.integers(cfg.clutter_objects[0], cfg.clutter_objects[1] + 1))
+                names = [task.category, *rng.choice(others, size=n - 1, replace=False).tolist()]
+            models = [build_object(name, rng) for name in names]
+            poses = _place(models, rng)
+            if poses is None:
+                continue
+            objects = [m.spawn(client, _pose(*pose)) for m, pose in zip(models, poses, strict=True)]
+            for _ in range(int(SETTLE_SECONDS * 240)):
+                p.stepSimulation(physicsClientId=client)
+            scene = Scene(client, camera, task, objects[0], objects, robot, table, attempt)
+            if _upright(objects[0]) and _in_workspace(objects[0]):
+                frame = scene.render()
+                if int(scene.part_mask(frame).sum()) >= cfg.min_visible_part_pixels:
+                    return scene
+            for obj in objects:
+                obj.remove()
+        raise RuntimeError(
+            f"no {kind} layout for task {task.name!r} in {MAX_LAYOUT_TRIES} tries showed its {task.part} to the camera"
+        )
+    except BaseException:
+        p.disconnect(client)
+        raise

@@ -1,0 +1,49 @@
+"""Scenes: seeded layouts, the intended part in view, clutter sizes, T_base_cam consistent with rendering."""
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pybullet")
+pytest.importorskip("pipeline.sim.objects")
+
+from pipeline.sim.scenes import SceneConfig, build_scene  # noqa: E402
+from pipeline.sim.tasks import load_tasks  # noqa: E402
+
+NO_ROBOT = SceneConfig(with_robot=False)
+
+
+def poses(scene):
+    return np.stack([o.pose() for o in scene.objects])
+
+
+def test_same_seed_same_scene_and_part_visible():
+    task = load_tasks()["mug.handle"]
+    a = build_scene(task, "clutter", np.random.default_rng(5), NO_ROBOT)
+    b = build_scene(task, "clutter", np.random.default_rng(5), NO_ROBOT)
+    try:
+        assert [o.model.category for o in a.objects] == [o.model.category for o in b.objects]
+        assert np.array_equal(poses(a), poses(b))
+        assert 3 <= len(a.objects) <= 6 and a.objects[0].model.category == "mug"
+        assert len({o.model.category for o in a.objects}) == len(a.objects)
+        obs, frame = a.observe()
+        assert obs.part_masks["mug/handle"].sum() >= 80
+        assert np.array_equal(obs.color, b.observe()[0].color)
+        # The target's centre projects inside its own mask's bounding box (T_base_cam = render camera).
+        uv = obs.intrinsics.project(np.linalg.inv(obs.T_base_cam)[:3, :3] @ a.part_points().mean(0)
+                                    + np.linalg.inv(obs.T_base_cam)[:3, 3])
+        vs, us = np.nonzero(obs.object_masks["mug"])
+        assert us.min() - 5 <= uv[0] <= us.max() + 5 and vs.min() - 5 <= uv[1] <= vs.max() + 5
+    finally:
+        a.close()
+        b.close()
+
+
+def test_single_scene_and_bad_kind():
+    task = load_tasks()["hammer.handle"]
+    s = build_scene(task, "single", np.random.default_rng(1), NO_ROBOT)
+    try:
+        assert len(s.objects) == 1 and s.target.model.category == "hammer"
+    finally:
+        s.close()
+    with pytest.raises(ValueError, match="scene kind"):
+        build_scene(task, "kitchen", np.random.default_rng(1), NO_ROBOT)
