@@ -1,9 +1,14 @@
 """Pointing gesture → target region (paper §III-A).
 
-The index finger's keypoints (with the wrist as the ray's origin) are fitted with a RANSAC 3D line; the
-ray ``r(t) = o + t·d`` is followed into the scene and the first depth-map point within ε of it, beyond the
-fingertip, is the target ``p*`` with pixel ``u*``. A square region of interest centred on ``u*`` is the
-target crop ``I^T`` the rest of the runtime works on.
+The index finger's keypoints are fitted with a RANSAC 3D line whose origin is the wrist (projected onto
+the line); the ray ``r(t) = o + t·d`` is followed into the scene and the first depth-map point within ε of
+it, beyond the fingertip, is the target ``p*`` with pixel ``u*``. A square region of interest centred on
+``u*`` is the target crop ``I^T`` the rest of the runtime works on.
+
+Why the wrist is the origin but not a point of the fit: in a relaxed pointing hand the wrist lies 1–2 cm
+off the index finger's line (the finger flexes a little at its MCP joint), and a line forced through it
+tilts the ray by several degrees. The direction is the finger's own; the wrist only fixes where the ray
+starts, so a wrist keypoint that is an outlier cannot turn the ray.
 
 Frames: camera frame (OpenCV, metres); pixels (u, v) as in :mod:`membank.camera`.
 """
@@ -19,8 +24,8 @@ from membank.camera import Intrinsics, depth_to_points
 from membank.hand import INDEX_DIP, INDEX_MCP, INDEX_PIP, INDEX_TIP, JOINT_NAMES, WRIST
 from pipeline.observation import HandPose, Observation
 
-# Wrist first, tip last: the chain order fixes the ray's origin (proximal end) and its sign (towards the tip).
-POINTING_JOINTS: tuple[int, ...] = (WRIST, INDEX_MCP, INDEX_PIP, INDEX_DIP, INDEX_TIP)
+# Proximal first, tip last: the chain order fixes the ray's sign (towards the tip).
+POINTING_JOINTS: tuple[int, ...] = (INDEX_MCP, INDEX_PIP, INDEX_DIP, INDEX_TIP)
 
 
 class PointingError(ValueError):
@@ -33,11 +38,18 @@ class PointingConfig:
 
     Attributes:
         joints: keypoints fitted by the line, proximal → distal.
+        origin_joint: the ray starts at this keypoint's projection onto the line (None: at the most
+            proximal inlier).
+        origin_tolerance: the origin joint votes for a line that passes this close to it (it is not
+            on the finger's line, but within a few centimetres of it in a pointing hand).
         inlier_threshold: a keypoint further than this from a RANSAC line is an outlier.
         min_inliers: fewer inliers than this means the finger is too bent (or too noisy) to point.
         min_length: the inliers' extent along the ray; shorter means the finger is too short to aim.
+        max_bend_deg: the finger's line may turn at most this far from the hand's own direction (origin
+            joint → the finger); more means a curled finger whose distal joints happen to line up.
         epsilon: ε of the paper: depth points closer than this to the ray are hits.
         near_margin: hits closer than this beyond the fingertip are ignored (the finger's own surface).
+        distal_bone: length allowed for each distal joint rejected as an outlier when placing the fingertip.
         max_range: hits further than this from the fingertip are ignored (outside the workspace).
         min_hits: a surface needs this many hits within ε along the ray (one flying pixel is not a surface).
         roi_size: side of the square ROI in pixels; None = derived from ``roi_extent`` at the target's depth.
@@ -45,11 +57,15 @@ class PointingConfig:
     """
 
     joints: tuple[int, ...] = POINTING_JOINTS
+    origin_joint: int | None = WRIST
+    origin_tolerance: float = 0.03
     inlier_threshold: float = 0.012
-    min_inliers: int = 4
-    min_length: float = 0.06
+    min_inliers: int = 3
+    min_length: float = 0.04
+    max_bend_deg: float = 60.0
     epsilon: float = 0.01
     near_margin: float = 0.02
+    distal_bone: float = 0.03
     max_range: float = 2.0
     min_hits: int = 3
     roi_size: int | None = None
@@ -69,7 +85,7 @@ class PointingResult:
     Attributes:
         pixel: ``(2,)`` float u* in the observation image.
         point: ``(3,)`` p*, camera frame, metres (a depth-map point).
-        origin: ``(3,)`` ray origin (the wrist end of the fitted line), camera frame.
+        origin: ``(3,)`` ray origin (the wrist projected onto the fitted line), camera frame.
         direction: ``(3,)`` unit ray direction, towards the fingertip and beyond.
         inliers: ``(n,)`` bool over ``config.joints``: which keypoints the line kept.
         roi_box: ``(x0, y0, x1, y1)`` int square crop box in image pixels (may extend past the image).
@@ -100,8 +116,11 @@ def locate_target(
     if pointing is None:
         raise PointingError("no pointing hand: the detector found no hand in the pointing image")
     origin, direction, inliers = fit_pointing_ray(pointing.keypoints_3d, config)
-    tip = pointing.keypoints_3d[config.joints[-1]]
-    t_tip = float((tip - origin) @ direction)
+    # Where the finger ends: its furthest inlier, plus a bone's allowance for each distal joint that was
+    # an outlier (the real fingertip is still there in the depth map, even if its keypoint is not).
+    t_last = float(((pointing.keypoints_3d[list(config.joints)][inliers] - origin) @ direction).max())
+    missing_distal = len(inliers) - 1 - int(np.nonzero(inliers)[0].max())
+    t_tip = t_last + missing_distal * config.distal_bone
     point, distance = intersect_depth(origin, direction, observation, t_tip, config)
     pixel = observation.intrinsics.project(point)
     roi_box = roi_box_at(pixel, point[2], observation.intrinsics, config)
@@ -122,26 +141,31 @@ def fit_pointing_ray(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """RANSAC line through the pointing joints.
 
-    Every pair of joints is a hypothesis (with five joints that is all ten, so the search is exhaustive);
-    the pair with most inliers (ties: smaller residual) wins and the line is refitted to its inliers by
-    least squares (principal axis).
+    Every pair of joints is a hypothesis (with four joints that is all six, so the search is exhaustive).
+    A hypothesis scores one vote per joint within ``inlier_threshold`` of it, plus one when the origin
+    joint (the wrist) lies within ``origin_tolerance``: three of the four index joints sit within 4–5 cm
+    of the tip, so a wild MCP keypoint can line up with them, but such a line then misses the wrist by
+    several centimetres. Ties go to the smaller sum of squared residuals (each over its tolerance), as in
+    MSAC. The winning inliers are refitted by least squares (principal axis); the wrist only votes.
 
     Args:
         keypoints_3d: ``(21, 3)`` camera frame, metres.
 
     Returns:
-        origin ``(3,)`` (the most proximal inlier projected onto the line), direction ``(3,)`` unit,
+        origin ``(3,)`` (``config.origin_joint`` projected onto the line), direction ``(3,)`` unit,
         pointing from the proximal towards the distal joints, and inliers ``(n,)`` bool over ``config.joints``.
 
     Raises:
-        PointingError: too few joints on one line (finger bent), or the inliers span less than
-            ``config.min_length`` (finger too short or folded).
+        PointingError: too few joints on one line or a line turned away from the hand (finger bent),
+            or inliers spanning less than ``config.min_length`` (finger too short or folded).
     """
     config = config or PointingConfig()
-    pts = np.asarray(keypoints_3d, dtype=np.float64)[list(config.joints)]
+    keypoints_3d = np.asarray(keypoints_3d, dtype=np.float64)
+    pts = keypoints_3d[list(config.joints)]
     if not np.isfinite(pts).all():
         raise PointingError("pointing keypoints are not finite")
-    best: tuple[int, float, np.ndarray] | None = None
+    anchor = None if config.origin_joint is None else keypoints_3d[config.origin_joint]
+    best: tuple[tuple[int, float], np.ndarray] | None = None
     for i, j in combinations(range(len(pts)), 2):
         axis = pts[j] - pts[i]
         norm = np.linalg.norm(axis)
@@ -149,16 +173,21 @@ def fit_pointing_ray(
             continue
         dist = _line_distance(pts, pts[i], axis / norm)
         mask = dist < config.inlier_threshold
-        key = (int(mask.sum()), -float(dist[mask].sum()))
-        if best is None or key > (best[0], best[1]):
-            best = (*key, mask)
-    if best is None or best[0] < config.min_inliers:
-        found = 0 if best is None else best[0]
+        votes, cost = int(mask.sum()), float(np.sum((dist[mask] / config.inlier_threshold) ** 2))
+        if anchor is not None:
+            d_anchor = float(_line_distance(anchor[None], pts[i], axis / norm)[0])
+            if d_anchor < config.origin_tolerance:
+                votes, cost = votes + 1, cost + (d_anchor / config.origin_tolerance) ** 2
+        key = (votes, -cost)
+        if best is None or key > best[0]:
+            best = (key, mask)
+    if best is None or int(best[1].sum()) < config.min_inliers:
+        found = 0 if best is None else int(best[1].sum())
         raise PointingError(
             f"finger too bent to point: only {found} of {len(pts)} pointing keypoints lie on one line "
             f"(within {config.inlier_threshold * 100:.1f} cm; need {config.min_inliers})"
         )
-    inliers = best[2]
+    inliers = best[1]
     on_line = pts[inliers]
     centre = on_line.mean(axis=0)
     direction = np.linalg.svd(on_line - centre)[2][0]
@@ -174,8 +203,16 @@ def fit_pointing_ray(
             f"finger too short to point: inliers ({names}) span {length * 100:.1f} cm "
             f"< {config.min_length * 100:.1f} cm"
         )
-    origin = centre + t[0] * direction
-    return origin, direction, inliers
+    if anchor is None:
+        return centre + t[0] * direction, direction, inliers
+    reach = centre - anchor
+    bend = np.degrees(np.arccos(np.clip(reach @ direction / max(np.linalg.norm(reach), 1e-9), -1.0, 1.0)))
+    if bend > config.max_bend_deg:
+        raise PointingError(
+            f"finger too bent to point: its line turns {bend:.0f}° away from the hand's direction "
+            f"({JOINT_NAMES[config.origin_joint]} → finger; at most {config.max_bend_deg:.0f}°)"
+        )
+    return centre + ((anchor - centre) @ direction) * direction, direction, inliers
 
 
 def intersect_depth(

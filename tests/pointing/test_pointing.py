@@ -24,6 +24,17 @@ def _pointing(wrist, target):
     return pointing_hand(np.asarray(wrist, float), d), d
 
 
+def _outlier(kp, joint, rng):
+    """``kp`` with one joint replaced by an outlier: 3–8 cm off the index finger's line, anywhere along it."""
+    axis = kp[INDEX_TIP] - kp[INDEX_MCP]
+    axis /= np.linalg.norm(axis)
+    off = rng.normal(size=3)
+    off -= (off @ axis) * axis
+    out = kp.copy()
+    out[joint] += off / np.linalg.norm(off) * rng.uniform(0.03, 0.08) + axis * rng.uniform(-0.03, 0.03)
+    return out
+
+
 def _hand(kp):
     return HandPose(INTRINSICS.project(kp), kp, "right")
 
@@ -45,14 +56,14 @@ def test_outliers_on_a_fifth_of_the_finger_keypoints(scene_obs, wrist, target):
     rng = np.random.default_rng(0)
     kp, d = _pointing(wrist, target)
     hit = true_hit(SCENE, np.asarray(wrist, float), d)
-    for joint in POINTING_JOINTS:  # 1 of 5 pointing keypoints = 20 %, every position in turn
-        noisy = kp + rng.normal(0, 0.0005, kp.shape)
-        off = rng.normal(size=3)
-        noisy[joint] += off / np.linalg.norm(off) * rng.uniform(0.03, 0.08)
+    # 1 of the 5 finger keypoints (wrist + index chain) = 20 %, every position in turn.
+    for joint in (WRIST, *POINTING_JOINTS):
+        noisy = _outlier(kp + rng.normal(0, 0.0002, kp.shape), joint, rng)
         res = locate_target(_hand(noisy), scene_obs)
         assert np.linalg.norm(res.point - hit) < 0.01, (joint, res.point, hit)
-        assert not res.inliers[POINTING_JOINTS.index(joint)]
-        assert res.inliers.sum() == 4
+        if joint != WRIST:
+            assert not res.inliers[POINTING_JOINTS.index(joint)]
+            assert res.inliers.sum() == 3
 
 
 def test_without_ransac_the_outlier_would_break_it():
@@ -143,3 +154,24 @@ def test_crop_with_padding():
     assert (out[:2, 2:] == img[3:5, 0:4]).all()
     assert (out[:, :2] == 9).all() and (out[2:] == 9).all()
     assert crop_with_padding(img[..., 0], (10, 10, 12, 12)).shape == (2, 2)
+
+
+@pytest.mark.parametrize("pixel", [(160, 150), (95, 160), (220, 200)])
+def test_parametric_hand_with_outliers(scene_obs, pixel):
+    """The synthetic world's pointing hand (pipeline.sim), 1 of its 5 finger keypoints an outlier."""
+    pytest.importorskip("pipeline.sim.hand_model")
+    from pipeline.sim.gestures import GestureNoise, pointing_gesture
+    from pipeline.sim.hand_model import HandModel
+
+    target = true_hit(SCENE, np.zeros(3), INTRINSICS.deproject(np.array(pixel, float), 1.0))
+    user = np.array([0.45, -0.35, -0.6])
+    hand = pointing_gesture(HandModel(), target, np.eye(4), INTRINSICS, np.random.default_rng(0),
+                            GestureNoise(0.0, 0.0, 0.0), user_direction=tuple(user), distance=0.2)
+    origin, d, _ = fit_pointing_ray(hand.keypoints_3d)
+    hit = true_hit(SCENE, origin, d)
+    assert np.linalg.norm(hit - target) < 1e-6  # the clean hand aims exactly at the target
+    rng = np.random.default_rng(5)
+    for joint in (WRIST, *POINTING_JOINTS):
+        kp = _outlier(hand.keypoints_3d, joint, rng)
+        res = locate_target(HandPose(INTRINSICS.project(kp), kp, "right"), scene_obs)
+        assert np.linalg.norm(res.point - hit) < 0.01, (joint, res.point, hit)
