@@ -60,12 +60,14 @@ def ingest_hoi4d(
                                               "offsets); shift_mask folders are used as they are."),
     source: str = typer.Option("hoi4d", "--source", help="Value of the triplets' source column."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show the progress bar."),
+    flush_rows: int = typer.Option(256, "--flush-rows", help="Triplets per bank shard (a shard is written, "
+                                                             "atomically, once this many are buffered)."),
 ) -> None:
     """Mine HOI4D clips (real layout) into the bank: contact frame, contact points, unoccluded object crop,
     21 hand joints and the canonical gesture per hand and interaction.
 
-    Parallel over clips, resumable (re-run the same command after a crash or Ctrl-C), one failure record
-    per bad clip in BANK/runs/<run-id>/failures.jsonl; the exit code is 1 when any clip failed.
+    Parallel over clips and resumable: re-run the same command after a crash or Ctrl-C. Each bad clip gets a
+    failure record in BANK/runs/<run-id>/failures.jsonl and the exit code is 1 when any clip failed.
     """
     from membank.ingest import jobs
     from membank.ingest.contact import MiningOptions
@@ -101,6 +103,7 @@ def ingest_hoi4d(
     typer.echo(f"ingesting {len(selected)} clips into {out} (run {run_id}, {workers} workers)", err=True)
     try:
         summary = jobs.run_ingest(out, roots, selected, options, workers=workers, source=source, progress=progress,
+                                  flush_rows=flush_rows,
                                   config={"command": "ingest hoi4d", "root": str(root)})
     except ValueError as exc:
         typer.echo(f"error: {exc}", err=True)

@@ -1,0 +1,69 @@
+import csv
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from membank.ingest.hoi4d import definitions
+from membank.ingest.hoi4d.paths import ClipId, read_clip_list
+
+OFFICIAL = Path("/work/shared/data/hoi4d-official")
+needs_official = pytest.mark.skipif(not OFFICIAL.is_dir(), reason="official HOI4D tables not on this machine")
+
+
+@needs_official
+@pytest.mark.parametrize("name", ["motion_segmentation_label.csv", "task_definitions.csv"])
+def test_shipped_tables_equal_the_official_files(name):
+    from importlib.resources import files
+
+    shipped = (files(definitions.TABLES_PACKAGE) / name).read_text()
+    assert list(csv.reader(shipped.splitlines())) == list(csv.reader((OFFICIAL / name).read_text().splitlines()))
+
+
+def test_categories_and_labels():
+    cats = definitions.categories()
+    assert sum(c.public for c in cats.values()) == 16
+    assert cats["C1"].name == "ToyCar" and cats["C2"].display_name == "Mug"
+    assert {cid: c.left_hand_index for cid, c in cats.items() if c.left_hand_index} == {"C8": 6, "C17": 6, "C20": 3}
+    assert cats["C8"].object_indices == (1, 3, 4, 5)
+    assert cats["C8"].part_label(3) == "Handle"
+    assert cats["C4"].task_name("T2") == "Open and close the door"
+    assert cats["C3"].task_name("T3") == ""
+    assert not cats["C10"].public and cats["C10"].name == "C10"
+    assert 2 not in cats["C10"].object_indices
+    assert cats["C3"].articulated and cats["C2"].articulated is False
+    assert definitions.category_ids_for(["mug", "Toy Car", "C13", "trashcan"]) == {"C2", "C1", "C13", "C14"}
+    with pytest.raises(ValueError, match="unknown HOI4D category"):
+        definitions.category_ids_for(["Spoon"])
+
+
+def test_installed_package_finds_its_tables(tmp_path):
+    code = "from membank.ingest.hoi4d import definitions as d; print(len(d.categories()), d.category('C20').name)"
+    out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["20", "Chair"]
+
+
+@needs_official
+def test_release_list_with_crlf_and_test_list_with_duplicates():
+    assert b"\r\n" in (OFFICIAL / "release.txt").read_bytes()
+    release = read_clip_list(OFFICIAL / "release.txt")
+    assert len(release) == 2971
+    assert all(c.category_id in definitions.categories() for c in release)
+    test = read_clip_list(OFFICIAL / "testset.txt")
+    raw = [ln.strip() for ln in (OFFICIAL / "testset.txt").read_text().splitlines() if ln.strip()]
+    assert len(test) == len(set(raw)) < len(raw)
+
+
+def test_clip_id_parsing(tmp_path):
+    c = ClipId.parse(" ZY20210800004/H4/C13/N62/S394/s05/T4/\r")
+    assert (c.camera, c.human, c.category_id, c.instance, c.room, c.layout, c.task_id) == (
+        "ZY20210800004", "H4", "C13", "N62", "S394", "s05", "T4")
+    assert str(c) == "ZY20210800004/H4/C13/N62/S394/s05/T4"
+    with pytest.raises(ValueError, match="not a HOI4D clip id"):
+        ClipId.parse("ZY20210800001/H1/C1/N19")
+    bad = tmp_path / "list.txt"
+    bad.write_bytes(b"ZY20210800001/H1/C1/N19/S100/s02/T1\r\nnonsense\r\n")
+    with pytest.raises(ValueError, match=r"list.txt:2"):
+        read_clip_list(bad)
