@@ -31,13 +31,14 @@ the object in front of a finger that wraps behind it, or background between fing
 
 - the hand's robust depth ``D`` = median depth of its mask pixels inside the padded ``kps2D`` box;
 - a joint's depth = median depth of *hand-mask* pixels within a small window around it, accepted only
-  when at least 3 such pixels exist and it lies within ``depth_jump`` of ``D``; then
+  when the joint's own pixel is hand, at least 3 such pixels exist and it lies within ``depth_jump`` of
+  ``D``; then
   ``joint_depth_offset`` is added (joints lie about half a finger's thickness behind the skin);
 - every other joint is placed on its pixel ray at the template bone length (scaled to this hand from
-  the accepted bones) from its already-placed parent along the kinematic chain. Of the two ray
-  solutions, a joint whose pixel shows something in front of the hand (the object it wraps behind)
-  takes the farther one; otherwise the one not in front of the surface seen there and nearest ``D``.
-  A joint with no placed parent (the wrist) gets ``D + joint_depth_offset``.
+  the accepted bones) from its already-placed parent along the kinematic chain. A joint whose pixel
+  shows another surface (the object it wraps behind) must lie behind that surface: it takes the farther
+  ray solution behind it, or the surface depth plus ``joint_depth_offset`` when none is; any other
+  joint takes the solution nearest ``D``. A wrist without a reading gets ``D + joint_depth_offset``.
 
 All lifted joints project exactly onto ``kps2D``.
 """
@@ -491,7 +492,9 @@ def lift_keypoints(kps2d: np.ndarray, depth: np.ndarray, hand_mask: np.ndarray, 
         iu, iv = int(round(u)), int(round(v))
         ys, xs = slice(max(iv - r, 0), min(iv + r + 1, h)), slice(max(iu - r, 0), min(iu + r + 1, w))
         win = depth[ys, xs][valid[ys, xs]]
-        if win.size >= 3:
+        # a joint whose own pixel is not hand is hidden (by the object, or off the mask): no direct reading
+        on_hand = 0 <= iu < w and 0 <= iv < h and valid[iv, iu]
+        if on_hand and win.size >= 3:
             dj = float(np.median(win))
             if abs(dj - D) <= opt.depth_jump:
                 z[j] = dj + opt.joint_depth_offset
@@ -510,27 +513,29 @@ def lift_keypoints(kps2d: np.ndarray, depth: np.ndarray, hand_mask: np.ndarray, 
     for b, (p, c) in enumerate(hand.BONES):  # parents come before children in BONES
         if accepted[c]:
             continue
-        pts[c] = _place_on_ray(rays[c], pts[p], TEMPLATE_BONE_LENGTHS[b] * scale, kps[c], depth, D, opt)
+        pts[c] = _place_on_ray(rays[c], pts[p], TEMPLATE_BONE_LENGTHS[b] * scale, kps[c], depth, hand_mask, D, opt)
     return pts
 
 
-def _place_on_ray(ray, parent, length, uv, depth, D, opt) -> np.ndarray:
-    """Point on ``ray`` (z = 1 scaled) at ``length`` from ``parent``: the root not in front of what the pixel
-    shows, nearest the hand depth ``D``; the closest ray point when no root exists."""
+def _place_on_ray(ray, parent, length, uv, depth, hand_mask, D, opt) -> np.ndarray:
+    """Point on ``ray`` at ``length`` from ``parent``.
+
+    A joint whose pixel shows a non-hand surface is hidden behind it: the farther solution that is not
+    in front of that surface (or the surface itself plus ``joint_depth_offset``). Otherwise the solution
+    nearest the hand depth ``D``. Without a solution, the ray point closest to the parent.
+    """
     d = ray / np.linalg.norm(ray)
     b = float(d @ parent)
     disc = b * b - float(parent @ parent) + length * length
-    if disc < 0:
-        return d * b
-    roots = [b - np.sqrt(disc), b + np.sqrt(disc)]
     h, w = depth.shape
     iu, iv = int(round(uv[0])), int(round(uv[1]))
-    seen = float(depth[iv, iu]) if 0 <= iu < w and 0 <= iv < h else 0.0
-    if seen > 0 and seen < D - opt.joint_depth_offset:
-        # the pixel shows a surface in front of the hand: the joint is hidden behind it
-        return d * max(roots)
-    cands = [lam for lam in roots if lam > 0 and (seen <= 0 or lam * d[2] >= seen - 0.01)]
-    if not cands:
-        cands = [max(roots)]
-    lam = min(cands, key=lambda lam: abs(lam * d[2] - D))
-    return d * lam
+    inside = 0 <= iu < w and 0 <= iv < h
+    seen = float(depth[iv, iu]) if inside and not hand_mask[iv, iu] else 0.0
+    roots = [b - np.sqrt(disc), b + np.sqrt(disc)] if disc >= 0 else []
+    if seen > 0:
+        behind = [lam for lam in roots if lam * d[2] >= seen]
+        return d * (max(behind) if behind else (seen + opt.joint_depth_offset) / d[2])
+    ahead = [lam for lam in roots if lam > 0]
+    if not ahead:
+        return d * max(b, 1e-3)
+    return d * min(ahead, key=lambda lam: abs(lam * d[2] - D))

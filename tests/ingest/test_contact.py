@@ -1,0 +1,155 @@
+"""Contact mining on drawn clips whose contact is known."""
+
+import numpy as np
+import pytest
+from ingest_clips import CLIP, write_drawn
+
+from membank import hand, schema
+from membank.camera import Intrinsics
+from membank.ingest import contact
+from membank.ingest.contact import MiningOptions, lift_keypoints, mine_clip
+from membank.ingest.hoi4d import Hoi4dClip, Hoi4dRoots, drawn
+
+
+def _mine(root, clip=CLIP, **opts):
+    mined = mine_clip(Hoi4dClip(Hoi4dRoots.discover(root), clip), MiningOptions(**opts))
+    return mined.rows, mined.warnings
+
+
+def _to_source_px(row):
+    """Contact points of a row back in source-frame pixels (inverse of the crop resize)."""
+    box = row["crop_box"]
+    s = row["image_width"] / (box[2] - box[0])
+    return (row["contact_points"] + 0.5) / s - 0.5 + box[:2]
+
+
+def _check_known_contact(c: drawn.DrawnClip, row, root):
+    t_c, t_0 = row["contact_frame"], row["source_frame"]
+    assert t_c == c.contact_frame
+    assert t_0 < t_c
+    # the mined points lie on the object in the source frame, within a few pixels of the fixture's contacts
+    src = _to_source_px(row)
+    obj_mask = c.masks[t_0] == 1
+    iu, iv = np.round(src).astype(int).T
+    assert obj_mask[iv, iu].all()
+    truth = c.contact_pixels(t_0)
+    d = np.linalg.norm(src[:, None] - truth[None], axis=-1)
+    assert len(src) == 5
+    assert d.min(axis=1).max() < 3.0  # every mined point is near a fixture contact
+    assert d.min(axis=0).max() < 3.0  # every fixture contact was found
+    # the stored mask is the object, crop-sized; the stored crop shows the unoccluded object
+    m = schema.decode_mask(row["object_mask"])
+    assert m.shape == (row["image_height"], row["image_width"])
+    import cv2
+
+    near_mask = cv2.dilate(m.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)  # resize rounding
+    cu, cv = np.clip(np.round(row["contact_points"]).astype(int), 0, m.shape[0] - 1).T
+    assert near_mask[cv, cu].all()
+    img = schema.decode_image(row["image"])
+    red = (img[..., 0] > 150) & (img[..., 1] < 90)
+    assert (red & m).sum() > 0.8 * m.sum()
+    # keypoints: the pickle's kps2D, 3-D on their rays, gesture = canonicalize(keypoints_3d)
+    assert np.array_equal(row["keypoints_2d"], c.hands["right"][t_c]["kps2D"])
+    assert np.allclose(c.intrinsics.project(row["keypoints_3d"]), row["keypoints_2d"], atol=1e-3)
+    assert np.allclose(row["gesture"], hand.canonicalize(row["keypoints_3d"], "right"), atol=1e-6)
+    assert np.allclose(np.asarray(row["intrinsics"]).reshape(3, 3), c.intrinsics.matrix)
+
+
+def test_known_contact_static_camera(tmp_path):
+    c = write_drawn(tmp_path)
+    rows, warnings = _mine(tmp_path, crop_size=96)
+    assert len(rows) == 1, warnings
+    row = rows[0]
+    _check_known_contact(c, row, tmp_path)
+    assert (row["event"], row["part"], row["part_index"], row["hand_side"]) == ("Grasp", "Mug", 1, "right")
+    assert row["source_frame"] == c.contact_frame - 1  # the latest frame with the hand off the object
+    assert row["image_width"] == 96 and row["keypoints_3d_source"] == "depth"
+
+
+def test_known_contact_moving_camera(tmp_path):
+    # the camera slides 12 cm over the clip: the points must be carried through output.log's poses
+    c = write_drawn(tmp_path, draw=dict(camera_shift=0.12, num_frames=30))
+    rows, warnings = _mine(tmp_path, crop_size=0, max_lookback=None)
+    assert len(rows) == 1, warnings
+    shift_px = np.abs(c.contact_pixels(rows[0]["source_frame"]) - c.contact_pixels(c.contact_frame)).max()
+    assert shift_px > 1.0
+    _check_known_contact(c, rows[0], tmp_path)
+
+
+def test_left_hand_uses_the_categorys_left_label(tmp_path):
+    clip = "ZY20210800001/H1/C20/N01/S100/s01/T1"  # Chair: left hand is palette index 3
+    c = write_drawn(tmp_path, clip=clip, draw=dict(side="left"))
+    rows, _ = _mine(tmp_path, clip)
+    assert [r["hand_side"] for r in rows] == ["left"]
+    assert rows[0]["category"] == "Chair"
+    assert np.allclose(rows[0]["gesture"], hand.canonicalize(rows[0]["keypoints_3d"], "left"), atol=1e-6)
+    assert np.array_equal(rows[0]["keypoints_2d"], c.hands["left"][rows[0]["contact_frame"]]["kps2D"])
+
+
+def test_lifting_is_robust_to_joints_hidden_behind_the_object(tmp_path):
+    c = drawn.draw_clip()
+    t = c.contact_frame
+    kps = c.hands["right"][t]["kps2D"]
+    hand_mask = c.masks[t] == 2
+    lifted = lift_keypoints(kps, c.depth[t], hand_mask, c.intrinsics)
+    truth = c.joints_cam[t]
+    iu, iv = np.round(kps).astype(int).T
+    # visible: the pixel shows this joint's own skin (not another finger, not the object)
+    visible = hand_mask[iv, iu] & (np.abs(c.depth[t][iv, iu] + drawn.SKIN_OFFSET - truth[:, 2]) < 0.004)
+    hidden = c.masks[t][iv, iu] == 1
+    assert visible.sum() >= 8 and hidden.sum() >= 6
+    err = np.linalg.norm(lifted - truth, axis=1)
+    assert err[visible].max() < 0.004
+    # the naive reading (depth at the joint's pixel) puts hidden joints on the object's front face
+    naive_z = c.depth[t][iv, iu] + contact.MiningOptions().joint_depth_offset
+    assert (lifted[hidden, 2] > drawn.OBJECT_DEPTH).all()
+    assert (lifted[hidden, 2] >= naive_z[hidden] - 1e-6).all()
+    assert err[hidden].mean() < np.abs(naive_z - truth[:, 2])[hidden].mean()
+    assert err[hidden].max() < 0.08
+    with pytest.raises(ValueError, match="no depth readings"):
+        lift_keypoints(kps, np.zeros_like(c.depth[t]), hand_mask, c.intrinsics)
+
+
+def test_depth_outlier_inside_the_hand_mask_is_rejected():
+    K = Intrinsics(600, 600, 149.5, 149.5, 300, 300)
+    truth = np.column_stack([np.linspace(-0.1, 0.1, 21), np.linspace(-0.08, 0.08, 21), np.full(21, 0.5)])
+    truth[:, 2] += np.linspace(0, 0.02, 21)
+    kps = K.project(truth)
+    depth = np.zeros((300, 300), np.float32)
+    mask = np.zeros((300, 300), bool)
+    for (u, v), z in zip(kps, truth[:, 2], strict=True):
+        iu, iv = int(round(u)), int(round(v))
+        depth[iv - 2 : iv + 3, iu - 2 : iu + 3] = z - 0.008
+        mask[iv - 2 : iv + 3, iu - 2 : iu + 3] = True
+    iu, iv = np.round(kps[10]).astype(int)
+    depth[iv - 3 : iv + 4, iu - 3 : iu + 4] = 1.5  # a mislabelled background patch over joint 10
+    lifted = lift_keypoints(kps, depth, mask, K)
+    assert abs(lifted[10, 2] - truth[10, 2]) < 0.03
+    assert np.abs(lifted[np.arange(21) != 10, 2] - truth[np.arange(21) != 10, 2]).max() < 0.005
+
+
+def test_no_contact_and_no_unoccluded_frame_are_warnings(tmp_path):
+    c = write_drawn(tmp_path, draw=dict(contact_frame=12))
+    # events that end before the hand arrives: no contact in the window
+    from membank.ingest.hoi4d import writer
+
+    writer.write_clip(tmp_path / "early", CLIP, c.frames, c.depth, c.masks, c.hands,
+                      [writer.Event("Reachout", 0, 5), writer.Event("Grasp", 5, 9), writer.Event("rest", 9, 30)],
+                      c.intrinsics)
+    rows, warnings = _mine(tmp_path / "early")
+    assert rows == [] and any("no right-hand contact" in w for w in warnings)
+    rows, warnings = _mine(tmp_path, max_lookback=0)
+    assert rows == [] and any("no unoccluded frame" in w for w in warnings)
+
+
+def test_crop_helpers():
+    opt = MiningOptions(crop_scale=1.0, min_crop_fraction=0.0)
+    assert contact.square_crop_box((10, 20, 30, 60), 100, opt) == (0, 20, 40, 60)
+    img = np.arange(25, dtype=np.uint8).reshape(5, 5)
+    out = contact.crop_with_padding(img, (-2, 3, 2, 7))
+    assert out.shape == (4, 4)
+    assert out[0, 2:].tolist() == [15, 16] and out[:, :2].sum() == 0 and out[2:, :].sum() == 0
+    m = np.zeros((10, 10), bool)
+    m[4:6, 4:6] = True
+    assert contact.snap_to_mask(np.array([[0.0, 0.0], [4.0, 5.0], [20.0, 5.0]]), m).tolist() == [
+        [4, 4], [4, 5], [5, 5]]
