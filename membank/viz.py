@@ -198,9 +198,9 @@ def bank_blueprint(with_source: bool = False) -> rrb.Blueprint:
 
     return rrb.Blueprint(
         triplet_view(with_source=with_source),
-        rrb.TimePanel(state="expanded"),
+        rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
-        collapse_panels=False,
+        rrb.TimePanel(state="collapsed"),  # the compact bar: scrub the triplet timeline, keep the room for views
     )
 
 

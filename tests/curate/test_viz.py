@@ -90,3 +90,30 @@ def test_gesture_neighbours_rank_by_cosine_and_skip_flagged(tmp_path, rng):
         for entity in viz.TRIPLET_ENTITIES:
             assert f"{prefix}/{entity}" in steps
     assert {f"overlay/{i}" for i in range(4)} <= set(steps)
+
+
+def test_view_with_clips_logs_the_real_source_frame(tmp_path):
+    """An ingested HOI4D-layout clip: --clips finds the source frame and the crop box lies on it."""
+    from typer.testing import CliRunner
+
+    from membank.bank import Bank
+    from membank.cli import app
+    from membank.ingest.hoi4d.drawn import draw_clip
+    from membank.ingest.hoi4d.writer import write_clip
+
+    drawn = draw_clip(seed=0)
+    root = tmp_path / "hoi4d"
+    write_clip(root, "ZY20210800001/H1/C1/N0/S1/s01/T1", drawn.frames, drawn.depth, drawn.masks, drawn.hands,
+               drawn.events, drawn.intrinsics, drawn.camera_poses)
+    result = CliRunner().invoke(app, ["ingest", "hoi4d", str(root), "-o", str(tmp_path / "bank"), "-j", "1"])
+    assert result.exit_code == 0, result.output
+    bank = Bank.open(tmp_path / "bank")
+    row = viz.query_rows(bank).to_pylist()[0]
+    frame = viz.clip_frame_loader(root)(row)
+    assert frame is not None and frame.shape == drawn.frames[0].shape
+    # the decoded frame is the stored source frame (lossy mp4: compare loosely)
+    assert np.abs(frame.astype(int) - drawn.frames[row["source_frame"]].astype(int)).mean() < 8
+    assert viz.clip_frame_loader(tmp_path)(row) is None  # clip not under this root
+    out = tmp_path / "v.rrd"
+    viz.save_view(bank, out, frame_loader=viz.clip_frame_loader(root))
+    assert {"source/frame", "source/crop_box"} <= set(_entity_steps(out))
