@@ -152,16 +152,29 @@ class SimSR3:
         self._hold_arm(self.joint_positions())
 
     def move_joints(self, q: np.ndarray, speed: float | None = None) -> None:
+        self.follow(self.joint_path(q, speed))
+
+    def move_linear(self, T_base_tcp: np.ndarray, speed: float | None = None) -> None:
+        self.follow(self.linear_path(T_base_tcp, speed))
+
+    def joint_path(self, q: np.ndarray, speed: float | None = None, speed_fraction: float | None = None) -> np.ndarray:
+        """``(N, 6)`` per-step joint targets of a minimum-jerk joint move from the current angles to ``q``.
+
+        The joint speed is ``speed_fraction`` of the SR3's maximum, or the xCore band for TCP ``speed`` m/s.
+        """
         q = np.asarray(q, dtype=np.float64)
         if q.shape != (6,) or not sr3.within_limits(q):
             raise UnreachableError(f"joint target {np.round(q, 4).tolist()} is outside the SR3 limits")
         q0 = self.joint_positions()
-        vmax = sr3.JOINT_VELOCITY * joint_speed_fraction(self.speed if speed is None else speed)
+        frac = speed_fraction if speed_fraction is not None else joint_speed_fraction(self.speed if speed is None
+                                                                                        else speed)
+        vmax = sr3.JOINT_VELOCITY * frac
         duration = max(float(np.max(np.abs(q - q0) / vmax)) * 1.875, 0.1)  # 1.875 = quintic peak / mean speed
         s = _quintic(np.linspace(0.0, 1.0, max(int(np.ceil(duration / self.time_step)), 1) + 1)[1:])
-        self._follow(q0 + s[:, None] * (q - q0))
+        return q0 + s[:, None] * (q - q0)
 
-    def move_linear(self, T_base_tcp: np.ndarray, speed: float | None = None) -> None:
+    def linear_path(self, T_base_tcp: np.ndarray, speed: float | None = None) -> np.ndarray:
+        """``(N, 6)`` per-step joint targets of a straight TCP line at ``speed`` m/s (see :meth:`plan_linear`)."""
         path = self.plan_linear(T_base_tcp)
         T0 = self.tcp_pose()
         T1 = np.asarray(T_base_tcp, dtype=np.float64)
@@ -170,9 +183,10 @@ class SimSR3:
         duration = max(dist / (self.speed if speed is None else speed), angle / 1.0, 0.05) * 1.875
         n = max(int(np.ceil(duration / self.time_step)), 1)
         u = _quintic(np.linspace(0.0, 1.0, n + 1)[1:]) * (len(path) - 1)
-        i = np.minimum(np.floor(u).astype(int), len(path) - 2)
+        i = np.minimum(np.floor(u).astype(int), max(len(path) - 2, 0))
         f = (u - i)[:, None]
-        self._follow(path[i] * (1 - f) + path[i + 1] * f)
+        nxt = np.minimum(i + 1, len(path) - 1)
+        return path[i] * (1 - f) + path[nxt] * f
 
     def plan_linear(self, T_base_tcp: np.ndarray, seed: np.ndarray | None = None) -> np.ndarray:
         """``(K, 6)`` joint waypoints of a straight TCP line from the current (or ``seed``) pose to ``T_base_tcp``.
@@ -209,17 +223,22 @@ class SimSR3:
             physicsClientId=self.client,
         )
 
-    def _follow(self, q_path: np.ndarray, tolerance: float = 5e-3, settle_s: float = 0.5) -> None:
+    def follow(self, q_path: np.ndarray, settle: bool = True, strict: bool = True, tolerance: float = 5e-3) -> None:
+        """Track per-step joint targets ``q_path`` (N, 6), one simulation step each; with ``settle``, keep
+        stepping (up to 0.5 s) until the last target is reached, and with ``strict`` raise
+        :class:`MotionError` when it is not (something blocks the arm)."""
         for q in q_path:
             self._hold_arm(q)
             self.step()
+        if not settle or len(q_path) == 0:
+            return
         target = q_path[-1]
-        for _ in range(int(settle_s / self.time_step)):
+        for _ in range(int(0.5 / self.time_step)):
             if np.max(np.abs(self.joint_positions() - target)) < tolerance:
                 return
             self.step()
         err = np.abs(self.joint_positions() - target)
-        if np.max(err) > 4 * tolerance:
+        if strict and np.max(err) > 4 * tolerance:
             raise MotionError(
                 f"the simulated SR3 did not reach its target (joint error {np.round(err, 3).tolist()} rad): "
                 "blocked by a collision?"
