@@ -7,3 +7,6 @@ import typer
 
 def register(app: typer.Typer) -> None:
     """Add the runtime's verbs to ``app``."""
+    from pipeline import grasp_cli
+
+    grasp_cli.register(app)

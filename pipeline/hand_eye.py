@@ -144,6 +144,101 @@ def chessboard_pose(
     return T
 
 
+@dataclass
+class PosePairs:
+    """Flange poses ``(N, 4, 4)`` and target detections ``(N, 4, 4)`` read from a poses file, and the
+    entries skipped with why."""
+
+    T_base_flange: np.ndarray
+    T_cam_target: np.ndarray
+    skipped: list[tuple[str, str]] = field(default_factory=list)
+
+
+def read_pose_pairs(
+    path: str | Path,
+    intrinsics: str | Path | None = None,
+    board: str | None = None,
+    square: float | None = None,
+) -> PosePairs:
+    """The pose pairs of a ``membank calibrate hand-eye`` poses file.
+
+    Each entry has ``flange`` (4×4 T_base_flange, or xCore ``[x, y, z, rx, ry, rz]``) and either ``target``
+    (4×4 T_cam_target) or ``image`` (a chessboard photo, path relative to the file; needs ``intrinsics``,
+    ``board`` as ``"COLSxROWS"`` inner corners, and ``square`` in metres). Entries whose board is not
+    found are skipped and listed; a malformed entry is an error naming it.
+    """
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ValueError(f"{path}: poses file not found") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise ValueError(f"{path}: not a JSON poses file ({e})") from None
+    entries = data.get("poses") if isinstance(data, dict) else data
+    if not isinstance(entries, list) or not all(isinstance(e, dict) for e in entries):
+        raise ValueError(f"{path}: expected a list of {{'flange': ..., 'target' | 'image': ...}} objects")
+    camera = None
+    flanges, targets, skipped = [], [], []
+    for i, entry in enumerate(entries):
+        name = f"{path.name} entry {i}"
+        if "flange" not in entry or ("target" not in entry) == ("image" not in entry):
+            raise ValueError(f"{path}: entry {i} needs 'flange' and exactly one of 'target' or 'image'")
+        flange = np.asarray(entry["flange"], dtype=np.float64)
+        A = pose_from_xyzrpy(flange) if flange.shape == (6,) else flange
+        if "target" in entry:
+            B = np.asarray(entry["target"], dtype=np.float64)
+        else:
+            if camera is None:
+                camera = _board_camera(path, intrinsics, board, square)
+            image_path = path.parent / entry["image"]
+            image = cv2.imread(str(image_path), cv2.IMREAD_GRAYSCALE)
+            if image is None:
+                raise ValueError(f"{path}: entry {i}: cannot read image {image_path}")
+            B = chessboard_pose(image, *camera)
+            if B is None:
+                skipped.append((f"{name} ({entry['image']})", "no chessboard found"))
+                continue
+        for what, T in (("flange", A), ("target", B)):
+            if T.shape != (4, 4):
+                raise ValueError(f"{path}: entry {i}: '{what}' must be 4×4 (or [x, y, z, rx, ry, rz]), got {T.shape}")
+        flanges.append(A)
+        targets.append(B)
+    if not flanges:
+        raise ValueError(f"{path}: no usable pose pairs")
+    return PosePairs(np.array(flanges), np.array(targets), skipped)
+
+
+def _board_camera(
+    path: Path, intrinsics: str | Path | None, board: str | None, square: float | None
+) -> tuple[np.ndarray, tuple[int, int], float]:
+    if intrinsics is None or board is None or square is None:
+        raise ValueError(f"{path}: entries with images need --intrinsics, --board COLSxROWS and --square")
+    try:
+        cols, rows = (int(v) for v in board.lower().split("x"))
+    except ValueError:
+        raise ValueError(f"board must be COLSxROWS inner corners like 8x5, got {board!r}") from None
+    K = _camera_matrix(Path(intrinsics))
+    return K, (cols, rows), float(square)
+
+
+def _camera_matrix(path: Path) -> np.ndarray:
+    if path.suffix.lower() == ".json":
+        try:
+            d = json.loads(path.read_text())
+            K = d.get("K") or d.get("camera_matrix") or [[d["fx"], 0, d["cx"]], [0, d["fy"], d["cy"]], [0, 0, 1]]
+        except (OSError, KeyError, json.JSONDecodeError, AttributeError) as e:
+            raise ValueError(f"{path}: cannot read intrinsics ({type(e).__name__}: {e})") from None
+    else:
+        try:
+            K = np.load(path, allow_pickle=False)
+        except (OSError, ValueError) as e:
+            raise ValueError(f"{path}: cannot read intrinsics ({e})") from None
+    K = np.asarray(K, dtype=np.float64)
+    if K.shape != (3, 3):
+        raise ValueError(f"{path}: camera matrix must be 3×3, got {K.shape}")
+    return K
+
+
 def save_calibration(path: str | Path, result: HandEyeResult) -> Path:
     """Write the result as JSON (matrices as nested lists; the robot side reads ``T_base_cam``)."""
     path = Path(path)

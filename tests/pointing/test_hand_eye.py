@@ -146,3 +146,41 @@ def test_chessboard_pose_from_a_rendered_image():
     assert np.linalg.norm(est[:3, 3] - T[:3, 3]) < 0.002
     assert np.degrees(Rotation.from_matrix(est[:3, :3].T @ T[:3, :3]).magnitude()) < 0.5
     assert chessboard_pose(np.full((480, 640), 128, np.uint8), K, (8, 5), 0.03) is None
+
+
+def test_calibrate_cli_with_chessboard_images_and_matrices(tmp_path):
+    """`membank calibrate hand-eye` on a poses file mixing rendered chessboard photos and given matrices."""
+    from typer.testing import CliRunner
+
+    from membank.cli import _register_plugins, app
+
+    _register_plugins(app)
+    K = np.array([[600.0, 0, 319.5], [0, 600.0, 239.5], [0, 0, 1]])
+    (tmp_path / "K.json").write_text(json.dumps({"fx": 600.0, "fy": 600.0, "cx": 319.5, "cy": 239.5}))
+    rng = np.random.default_rng(7)
+    entries = []
+    for i in range(12):
+        tilt = Rotation.from_euler("xyz", rng.uniform([-25, -25, -30], [25, 25, 30]), degrees=True).as_matrix()
+        T_cam_target = _T(tilt, [rng.uniform(-0.06, 0.0), rng.uniform(-0.05, 0.0), rng.uniform(0.5, 0.7)])
+        A = T_BASE_CAM @ T_cam_target @ np.linalg.inv(T_FLANGE_TARGET)
+        if i % 3 == 0:
+            xyz_rpy = [*A[:3, 3], *Rotation.from_matrix(A[:3, :3]).as_euler("xyz")]
+            entries.append({"flange": xyz_rpy, "target": T_cam_target.tolist()})
+        else:
+            cv2.imwrite(str(tmp_path / f"board{i}.png"), render_chessboard(T_cam_target, K, (640, 480), (8, 5), 0.03))
+            entries.append({"flange": A.tolist(), "image": f"board{i}.png"})
+    cv2.imwrite(str(tmp_path / "blank.png"), np.full((480, 640), 128, np.uint8))
+    entries.append({"flange": np.eye(4).tolist(), "image": "blank.png"})
+    (tmp_path / "poses.json").write_text(json.dumps({"poses": entries}))
+    out = tmp_path / "cam.json"
+    res = CliRunner().invoke(app, ["calibrate", "hand-eye", "--poses", str(tmp_path / "poses.json"), "--out", str(out),
+                                   "--intrinsics", str(tmp_path / "K.json"), "--board", "8x5", "--square", "0.03"])
+    assert res.exit_code == 0, res.output
+    assert "skipped poses.json entry 12 (blank.png): no chessboard found" in res.output
+    assert "from 12 poses" in res.output
+    t_mm, r_deg = _errors(load_T_base_cam(out))
+    assert t_mm < 2.0 and r_deg < 0.2, (t_mm, r_deg)
+
+    res = CliRunner().invoke(app, ["calibrate", "hand-eye", "--poses", str(tmp_path / "poses.json"), "--out", str(out)])
+    assert res.exit_code == 2
+    assert "need --intrinsics, --board COLSxROWS and --square" in res.output
