@@ -56,7 +56,7 @@ from membank import hand, schema
 from membank.camera import Intrinsics
 from membank.ingest.hoi4d import actions, definitions
 from membank.ingest.hoi4d.clip import Hoi4dClip
-from membank.ingest.hoi4d.pickles import HandPickle, HandPoseError
+from membank.ingest.hoi4d.pickles import HandPickle, HandPoseError, UnsafePickleError
 
 # Typical adult bone lengths (m) per BONES entry (wrist→CMC/MCP, then along each finger), for lifting.
 _TEMPLATE_BONES = {
@@ -178,6 +178,8 @@ def _find_contact(clip, side, hand_index, category, window, pickle_frames, opt, 
         except HandPoseError as exc:
             warnings.append(f"skipped frame {t}: {exc}")
             continue
+        except UnsafePickleError as exc:
+            raise StageError("hands", str(exc)) from exc
         idx = clip.mask(t)
         hand_mask = _hand_mask(idx, hand_index, hp.kps2d, opt.hand_box_pad)
         if not hand_mask.any():

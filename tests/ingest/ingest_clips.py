@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 from membank.ingest.hoi4d import drawn, writer
@@ -20,6 +21,24 @@ def write_drawn(root: Path, clip: str = CLIP, seed: int = 0, draw: dict | None =
     return c
 
 
-def membank(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
-    code = "import sys; from membank.cli import main; sys.argv = ['membank', *sys.argv[1:]]; main()"
-    return subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, timeout=timeout)
+@dataclass
+class CliResult:
+    returncode: int
+    stdout: str
+    stderr: str
+
+
+def membank(*args: str, timeout: float = 120, subprocess_run: bool = False) -> CliResult:
+    """Run ``membank ARGS`` in this process (fast) or, with ``subprocess_run``, as a real process."""
+    if subprocess_run:
+        code = "import sys; from membank.cli import main; sys.argv = ['membank', *sys.argv[1:]]; main()"
+        out = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, timeout=timeout)
+        return CliResult(out.returncode, out.stdout, out.stderr)
+    from typer.testing import CliRunner
+
+    from membank.cli import app
+
+    res = CliRunner().invoke(app, list(args))
+    if res.exception is not None and not isinstance(res.exception, SystemExit):
+        raise res.exception
+    return CliResult(res.exit_code, res.stdout, res.stderr)
