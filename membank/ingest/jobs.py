@@ -45,6 +45,7 @@ DONE_FILE = "done.jsonl"
 FAILURES_FILE = "failures.jsonl"
 WARNINGS_FILE = "warnings.jsonl"
 SUMMARY_FILE = "summary.json"
+WORKER_STAGE = "worker"  # failure stage of a clip whose worker process died (distributed engines)
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -161,7 +162,19 @@ class ProcessPoolEngine:
         self._pool.shutdown(wait=False, cancel_futures=True)
 
 
-def make_engine(workers: int) -> Engine:
+ENGINES = ("local", "ray")
+
+
+def make_engine(workers: int, engine: str = "local", address: str | None = None, retries: int = 3) -> Engine:
+    """``local``: in this process for 1 worker, else a process pool. ``ray``: Ray tasks on the cluster at
+    ``address`` (None: a local one with ``workers`` CPUs), rerunning a clip whose worker died ``retries`` times
+    (:mod:`membank.ingest.ray_engine`)."""
+    if engine == "ray":
+        from membank.ingest.ray_engine import RayEngine
+
+        return RayEngine(workers=workers if workers >= 1 else None, address=address, retries=retries)
+    if engine != "local":
+        raise ValueError(f"unknown engine {engine!r}; choose one of {', '.join(ENGINES)}")
     return SerialEngine() if workers <= 1 else ProcessPoolEngine(workers)
 
 
@@ -250,9 +263,10 @@ def run_ingest(
             summary.triplets_added += result.appended
             summary.triplets_duplicate += result.skipped
         # only now, with the rows in the bank, are these clips done
+        # a clip whose worker died (failure stage 'worker') is not done: a resumed run retries it
         _append_jsonl(run_dir / DONE_FILE, [
             {"clip": r.clip, "status": r.status, "triplets": r.table.num_rows if r.table is not None else 0}
-            for r in buffer
+            for r in buffer if r.failure is None or r.failure.get("stage") != WORKER_STAGE
         ])
         buffer.clear()
         buffered_rows = 0
