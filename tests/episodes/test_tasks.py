@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from pipeline.sim.tasks import TASKS_CSV, intended_rotation, load_tasks
+from pipeline.sim.tasks import TASKS_CSV, Task, intended_rotation, load_tasks
 
 
 def test_table_loads_and_matches_the_world():
@@ -35,7 +35,8 @@ def test_intended_rotations():
     assert np.allclose(R.T @ R, np.eye(3)) and np.linalg.det(R) == pytest.approx(1.0)
     # Side approach from the base at the origin towards a body at (0.4, 0.3).
     body = np.array([[0.4, 0.3, z] for z in (0.0, 0.1)])
-    R = intended_rotation(tasks["mug.body"], body)
+    side = Task("mug.body", "mug", "body", "power", "side", "horizontal", "seen", "grab the mug")
+    R = intended_rotation(side, body)
     assert np.allclose(R[:, 0], [0.8, 0.6, 0]) and np.allclose(R[:, 1], [-0.6, 0.8, 0])
     # Rim pinch: closing from the object's axis towards the target.
     R = intended_rotation(tasks["bowl.rim"], body, target_base=[0.5, 0.3, 0.05], object_axis_base=[0.4, 0.3, 0.0])

@@ -1,0 +1,280 @@
+"""One grasp episode: scene → observation → gestures → decision → simulated SR3 → score.
+
+``prepare_episode(task, scene, seed)`` builds everything a method is judged on, once: the scene, the
+observation (with the intended part's mask), the person's pointing and grasp gestures, and a physics
+snapshot. ``run_method(prepared, method, runtime)`` then runs one method (pipeline variant or baseline)
+on it: the decision, the execution from the snapshot, and the score. All methods of an episode see the
+same scene, gestures and noise, so their results are paired.
+
+Randomness: one generator per episode, ``numpy.random.default_rng([seed, crc32(task), crc32(scene)])``;
+the scene draws from it first, then the gestures. Same (task, scene, seed) → same episode, in any
+process and in any order. The grasp candidate sampler is seeded from the episode too.
+
+Scoring (the paper's SR): **success** = the target object is lifted (≥ 10 cm) and held after the lift AND
+both fingers touch the intended part. **DTM** = Robo-ABC's distance-to-mask (:mod:`pipeline.metrics`)
+of the method's contact point against the intended part's mask in the full observation image (all
+methods share the image, so their DTMs are comparable; the paper's target-crop DTM would differ in
+scale between methods with and without a pointing ROI).
+"""
+
+from __future__ import annotations
+
+import time
+import zlib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.metrics import distance_to_mask
+from pipeline.sim.episode_record import EpisodeRecord
+from pipeline.sim.gestures import GRASP_SHOW_OFFSET, GestureNoise, grasp_gesture, pointing_gesture
+from pipeline.sim.tasks import Task, intended_rotation
+
+HOLD_SECONDS = 0.5  # after the lift, the object must still be held this long
+
+
+def episode_rng(task: str, scene: str, seed: int) -> np.random.Generator:
+    """The episode's generator (see the module docstring)."""
+    return np.random.default_rng([int(seed), zlib.crc32(task.encode()), zlib.crc32(scene.encode())])
+
+
+@dataclass(frozen=True)
+class EpisodeConfig:
+    """Knobs of an episode.
+
+    Attributes:
+        noise: gesture noise (defaults justified in :mod:`pipeline.sim.gestures`).
+        side: the person's hand.
+        min_lift: how far the object must rise to count as lifted, metres.
+    """
+
+    noise: GestureNoise = field(default_factory=GestureNoise)
+    side: str = "right"
+    min_lift: float = 0.10
+
+
+@dataclass
+class PreparedEpisode:
+    """Everything the methods of one episode share.
+
+    Attributes:
+        task, scene_kind, seed: the episode.
+        scene: :class:`pipeline.sim.scenes.Scene` (its PyBullet client is live until :meth:`close`).
+        observation: the :class:`pipeline.observation.Observation` the runtime gets.
+        part_mask: ``(H, W)`` bool intended part in the observation (scoring only).
+        pointing, grasp: the two gestures (:class:`pipeline.observation.HandPose`, camera frame).
+        target_cam: ``(3,)`` the point the person meant, camera frame.
+        R_intended_cam: ``(3, 3)`` the intended gripper orientation, camera frame.
+        state: PyBullet snapshot id of the settled scene with the robot at home.
+        candidate_seed: seed for the grasp candidate sampler.
+    """
+
+    task: Task
+    scene_kind: str
+    seed: int
+    scene: object
+    observation: object
+    part_mask: np.ndarray
+    pointing: object
+    grasp: object
+    target_cam: np.ndarray
+    R_intended_cam: np.ndarray
+    state: int
+    candidate_seed: int
+    timings: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def key(self) -> str:
+        return f"{self.task.name}/{self.scene_kind}/{self.seed}"
+
+    def close(self) -> None:
+        self.scene.close()
+
+
+def _target_pixel(mask: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """A random pixel well inside the visible part (eroded mask; the mask itself when erosion empties it)."""
+    import cv2
+
+    inner = cv2.erode(mask.astype(np.uint8), np.ones((3, 3), np.uint8), iterations=2).astype(bool)
+    vs, us = np.nonzero(inner if inner.any() else mask)
+    i = int(rng.integers(len(us)))
+    return np.array([us[i], vs[i]], dtype=np.float64)
+
+
+def prepare_episode(task: Task, scene_kind: str, seed: int, config: EpisodeConfig | None = None,
+                    scene_config=None) -> PreparedEpisode:
+    """Build the episode's scene, observation and gestures (see the module docstring)."""
+    import pybullet as p
+
+    from pipeline.sim.hand_model import HandModel
+    from pipeline.sim.scenes import build_scene
+
+    cfg = config or EpisodeConfig()
+    rng = episode_rng(task.name, scene_kind, seed)
+    t0 = time.perf_counter()
+    scene = build_scene(task, scene_kind, rng, scene_config)
+    try:
+        t1 = time.perf_counter()
+        obs, frame = scene.observe()
+        part_mask = scene.part_mask(frame)
+        t2 = time.perf_counter()
+        K = obs.intrinsics
+        T_base_cam = obs.T_base_cam
+        pixel = _target_pixel(part_mask, rng)
+        target_cam = K.deproject(pixel, float(obs.depth[int(pixel[1]), int(pixel[0])]))
+        target_base = T_base_cam[:3, :3] @ target_cam + T_base_cam[:3, 3]
+        R_base = intended_rotation(task, scene.part_points(), target_base=target_base,
+                                   object_axis_base=scene.target.pose()[:3, 3])
+        model = HandModel(size=float(rng.uniform(0.9, 1.1)))
+        pointing = pointing_gesture(model, target_base, T_base_cam, K, rng, cfg.noise, side=cfg.side)
+        radius = next((g.radius for g in scene.target.model.grasps if g.part == task.part), None)
+        grasp = grasp_gesture(model, task.grasp_type, R_base, target_base + np.asarray(GRASP_SHOW_OFFSET),
+                              T_base_cam, K, rng, cfg.noise, side=cfg.side, radius=radius)
+        state = p.saveState(physicsClientId=scene.client)
+        timings = {"scene": t1 - t0, "render": t2 - t1, "gestures": time.perf_counter() - t2}
+        return PreparedEpisode(
+            task, scene_kind, seed, scene, obs, part_mask, pointing, grasp, target_cam,
+            T_base_cam[:3, :3].T @ R_base, state, int(rng.integers(2**31)), timings,
+        )
+    except BaseException:
+        scene.close()
+        raise
+
+
+@dataclass
+class MethodDecision:
+    """What a method decided: its contact point (observation px), grasp (camera frame) and provenance."""
+
+    point: np.ndarray | None
+    grasp: object | None
+    retrieved: list[str] = field(default_factory=list)
+    backend: str = ""
+    timings: dict[str, float] = field(default_factory=dict)
+    decision: object | None = None
+    error: str | None = None
+    outcome: str | None = None
+
+
+def _outcome_of(result, held_target: bool, part_contact: bool) -> str:
+    if result.outcome == "refused":
+        return "unreachable"
+    if result.outcome == "motion_error":
+        return "collision"
+    if result.outcome in ("no_contact", "slipped"):
+        return result.outcome
+    if not held_target or not part_contact:
+        return "wrong_part"
+    return "success"
+
+
+def _finger_parts(scene) -> tuple[set[int], set[int]]:
+    """Links of the target touched by the left and by the right finger."""
+    import pybullet as p
+
+    robot = scene.robot
+    out = []
+    for link in robot.finger_joints:
+        pts = p.getContactPoints(bodyA=robot.body, bodyB=scene.target.body_id, linkIndexA=link,
+                                 physicsClientId=scene.client)
+        out.append({c[4] for c in pts})
+    return out[0], out[1]
+
+
+def execute(prep: PreparedEpisode, grasp, min_lift: float = 0.10) -> dict:
+    """Run ``grasp`` (camera frame) on the simulated SR3 from the episode's snapshot; the scoring facts."""
+    import pybullet as p
+
+    from pipeline.robot import sr3
+    from pipeline.robot.execute import ExecuteConfig, execute_grasp
+
+    scene = prep.scene
+    p.restoreState(stateId=prep.state, physicsClientId=scene.client)
+    scene.robot.reset(sr3.HOME_Q, scene.robot.geometry.max_width)
+    target = scene.target
+    result = execute_grasp(scene.robot, scene.robot.gripper, grasp, prep.observation.T_base_cam,
+                           ExecuteConfig(min_lift=min_lift), object_height=lambda: float(target.pose()[2, 3]))
+    held_target = False
+    part_contact = False
+    if result.outcome == "success":
+        scene.robot.step(int(HOLD_SECONDS / scene.robot.time_step))
+        held_target = scene.robot.held_body() == target.body_id
+        left, right = _finger_parts(scene)
+        link = target.link_of_part[prep.task.part]
+        part_contact = link in left and link in right
+    return {
+        "outcome": _outcome_of(result, held_target, part_contact),
+        "lifted": bool(result.outcome == "success" and held_target),
+        "part_contact": bool(part_contact),
+        "message": result.message,
+        "timings": result.timings,
+    }
+
+
+def score(prep: PreparedEpisode, method: str, decided: MethodDecision, min_lift: float = 0.10) -> EpisodeRecord:
+    """Execute a method's decision and turn it into an :class:`EpisodeRecord`."""
+    rec = EpisodeRecord(prep.task.name, prep.scene_kind, prep.seed, method, split=prep.task.split,
+                        backend=decided.backend, retrieved=list(decided.retrieved), timings=dict(decided.timings))
+    if decided.point is not None:
+        rec.point = [float(decided.point[0]), float(decided.point[1])]
+        rec.dtm = distance_to_mask(prep.part_mask, decided.point)
+    if decided.grasp is None:
+        rec.outcome = decided.outcome or ("error" if decided.error else "no_grasp")
+        rec.error = decided.error
+        return rec
+    t = time.perf_counter()
+    facts = execute(prep, decided.grasp, min_lift)
+    rec.timings["execute"] = time.perf_counter() - t
+    rec.outcome = facts["outcome"]
+    rec.lifted = facts["lifted"]
+    rec.part_contact = facts["part_contact"]
+    rec.success = rec.outcome == "success"
+    if facts["message"] and not rec.success:
+        rec.error = facts["message"]
+    return rec
+
+
+def after_image(prep: PreparedEpisode) -> np.ndarray:
+    """``(H, W, 3)`` uint8 the camera's view now (after the last execution)."""
+    return prep.scene.render().rgb
+
+
+def write_rrd(path: str | Path, prep: PreparedEpisode, record: EpisodeRecord, decided: MethodDecision) -> Path:
+    """One episode and method as a rerun recording (the grasp recorder's stages plus the outcome)."""
+    import rerun as rr
+
+    from pipeline.grasp_recording import GraspRecorder, RetrievedView
+
+    rec = GraspRecorder(path, application_id="membank_episode")
+    obs = prep.observation
+    rec.observation(obs)
+    rec.rec.log("scene/camera/image/intended_part",
+                rr.SegmentationImage(prep.part_mask.astype(np.uint8)), static=True)
+    rec.hand("pointing", prep.pointing, (255, 120, 180))
+    d = decided.decision
+    pointing_result = getattr(d, "pointing", None)
+    if pointing_result is not None:
+        rec.pointing(prep.pointing, pointing_result, obs)
+    retrieved = []
+    memory = getattr(d, "retrieved_entries", None) or []
+    for e, score_ in zip(memory, getattr(d, "image_scores", None) or [0.0] * len(memory), strict=False):
+        retrieved.append(RetrievedView(e.triplet_id, float(score_), e.image, e.contact_points, e.category or ""))
+    if retrieved:
+        rec.retrieval(retrieved)
+    if decided.point is not None:
+        rec.transfer(np.asarray(decided.point)[None], getattr(pointing_result, "roi_box", None),
+                     getattr(d, "contact_point", None))
+    rec.rotation(prep.grasp, getattr(d, "R_h", None), getattr(d, "contact_point", None))
+    cands = getattr(d, "candidates", None) or []
+    if cands:
+        rec.candidates(cands)
+    summary = (
+        f"**{record.method}** on `{record.episode}` ({record.split}): **{record.outcome}**  \n"
+        f"lifted {record.lifted}, fingers on {prep.task.part}: {record.part_contact}, DTM {record.dtm:.3f}  \n"
+        f"retrieved: {', '.join(record.retrieved[:5]) or '–'}  \n"
+        + (f"error: {record.error}  \n" if record.error else "")
+        + "timings: " + ", ".join(f"{k} {v:.2f}s" for k, v in record.timings.items())
+    )
+    rec.chosen(decided.grasp, summary)
+    rec.rec.log("episode/after", rr.Image(after_image(prep)))
+    return rec.close()
