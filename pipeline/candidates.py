@@ -4,7 +4,8 @@ for those models' graspnetAPI output.
 GraspNet/GPD-style geometric sampling on the single-view cloud (shared/reference/robot-and-grasping.md §4):
 
 1. back-project the depth (camera frame), crop to the workspace, voxel-downsample;
-2. find the table plane (RANSAC) — its points stay in the collision cloud but are never seeds;
+2. find the table plane (RANSAC): its points are neither seeds nor obstacles — the hand is checked against
+   the plane itself (every finger and palm corner above it by ``table_clearance``);
 3. normals by kNN PCA, oriented toward the camera;
 4. seeds on the object (optionally inside a mask, optionally weighted by a Gaussian attention around C^T);
 5. approaches: top-down (against the table normal), tilted cones around it, and against the seed normal;
@@ -58,6 +59,7 @@ class CandidateConfig:
     margin: float = 0.012
     # How far back along the approach the hand's path must be free (the pre-grasp distance of execution).
     approach_clearance: float = 0.10
+    table_clearance: float = 0.003
     # Fingertips seen from the camera must not lie behind the observed surface by more than this: a single
     # view does not show an object's back, and a jaw "behind" the front face may be inside the object.
     occlusion_tolerance: float = 0.006
@@ -75,22 +77,24 @@ class CandidateConfig:
 @dataclass
 class SceneCloud:
     """The cloud the sampler works on, camera frame: ``points`` (N, 3), ``normals`` (N, 3) toward the
-    camera, ``table`` (N,) bool, ``target`` (N,) bool (seed-eligible), ``up`` (3,) unit table normal."""
+    camera, ``table`` (N,) bool, ``target`` (N,) bool (seed-eligible), ``up`` (3,) unit table normal,
+    ``plane_offset``: the table plane is ``up · p + plane_offset = 0`` (None when no table was found)."""
 
     points: np.ndarray
     normals: np.ndarray
     table: np.ndarray
     target: np.ndarray
     up: np.ndarray
+    plane_offset: float | None = None
 
 
 def _voxel_downsample(points: np.ndarray, flags: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray]:
     """Mean point per voxel; a voxel is flagged when most of its points are."""
-    keys = np.floor(points / voxel).astype(np.int64)
-    _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
-    inverse = inverse.reshape(-1)
-    sums = np.zeros((len(counts), 3))
-    np.add.at(sums, inverse, points)
+    ijk = np.floor((points - points.min(axis=0)) / voxel).astype(np.int64)
+    dims = ijk.max(axis=0) + 1
+    keys = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
+    _, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
+    sums = np.stack([np.bincount(inverse, weights=points[:, k], minlength=len(counts)) for k in range(3)], axis=1)
     flag_sum = np.bincount(inverse, weights=flags.astype(np.float64), minlength=len(counts))
     return sums / counts[:, None], flag_sum / counts >= 0.5
 
@@ -116,6 +120,11 @@ def build_scene_cloud(
         base = pts @ T[:3, :3].T + T[:3, 3]
         keep &= np.all((base >= cfg.workspace_lower) & (base <= cfg.workspace_upper), axis=1)
         expected_up = T[:3, :3].T @ np.array([0.0, 0.0, 1.0])
+    if target_mask is not None and (keep & flags).any():
+        # Only what the hand can meet around the target matters (and a patch of table for the plane fit).
+        lo, hi = pts[keep & flags].min(axis=0), pts[keep & flags].max(axis=0)
+        reach = cfg.gripper.max_width + cfg.gripper.finger_length + cfg.gripper.palm_thickness + cfg.approach_clearance
+        keep &= np.all((pts >= lo - reach) & (pts <= hi + reach), axis=1)
     pts, flags = pts[keep], flags[keep]
     if len(pts) < 3:
         raise ValueError("no depth points left in the workspace to sample grasps from")
@@ -128,6 +137,7 @@ def build_scene_cloud(
 
     table = np.zeros(len(pts), bool)
     up = -np.array([0.0, 0.0, 1.0]) if expected_up is None else expected_up
+    offset = None
     if len(pts) >= 50:
         o3d.utility.random.seed(cfg.seed)
         plane, inliers = pcd.segment_plane(cfg.table_distance, 3, 200)
@@ -140,9 +150,9 @@ def build_scene_cloud(
         big = len(inliers) >= cfg.table_min_fraction * len(pts)
         aligned = expected_up is None or float(n @ expected_up) > np.cos(np.radians(25))
         if big and aligned:
-            up = n
+            up, offset = n, d
             table = pts @ n + d < cfg.table_distance
-    return SceneCloud(pts, normals, table, flags & ~table, up / np.linalg.norm(up))
+    return SceneCloud(pts, normals, table, flags & ~table, up / np.linalg.norm(up), offset)
 
 
 def _perpendicular(a: np.ndarray) -> np.ndarray:
@@ -182,98 +192,123 @@ def _frames(approaches: np.ndarray, num_angles: int) -> np.ndarray:
     return np.stack([x, y, z], axis=-1).reshape(-1, 3, 3)
 
 
-def _cluster_around_zero(y: np.ndarray, gap: float) -> np.ndarray:
-    """Mask of the values of ``y`` (n,) in the gap-separated run that contains (or is nearest) 0."""
-    order = np.argsort(y)
-    ys = y[order]
-    breaks = np.flatnonzero(np.diff(ys) > gap)
-    seg = np.zeros(len(ys), int)
-    seg[breaks + 1] = 1
-    seg = np.cumsum(seg)
-    mask = np.zeros(len(y), bool)
-    mask[order] = seg == seg[np.argmin(np.abs(ys))]
-    return mask
+_BIN = 0.004  # m: resolution of the occupancy profile along the closing axis
 
 
 def _evaluate_seed(
-    cloud: SceneCloud, tree, seed_idx: int, cfg: CandidateConfig, approaches: np.ndarray, cos_friction: float
+    points: np.ndarray, normals: np.ndarray, tree, seed: np.ndarray, up: np.ndarray, plane_offset: float | None,
+    cfg: CandidateConfig, approaches: np.ndarray, cos_friction: float,
 ) -> list[tuple[float, np.ndarray, np.ndarray, float, float, dict]]:
+    """Every (approach × in-plane angle × depth) grasp at ``seed`` (3,) that passes the checks, with its score.
+
+    ``points``/``normals`` (N, 3) are the obstacles (the scene minus the table; ``tree`` indexes them).
+    Vectorised over angles and depths: arrays are (angles A, depths D, neighbours n).
+    """
     g = cfg.gripper
-    seed = cloud.points[seed_idx]
     # Half-extent of the hand across the approach axis, and how far back along it the hand sweeps.
     across = float(np.hypot(max(g.palm_width, g.max_width + 2 * g.finger_thickness) / 2,
                             max(g.palm_depth, g.finger_height) / 2))
     back = g.finger_length + g.palm_thickness + cfg.approach_clearance
     nbr = np.asarray(tree.query_ball_point(seed, float(np.hypot(across, back + max(cfg.depths)))), dtype=int)
-    P_all = cloud.points[nbr] - seed
-    N_all = cloud.normals[nbr]
-    half_w, ft, fh = g.max_width / 2, g.finger_thickness, g.finger_height / 2
+    P_all = points[nbr] - seed
+    N_all = normals[nbr]
+    half = g.max_width / 2 + g.finger_thickness
+    ft, fh = g.finger_thickness, g.finger_height / 2
+    depths = np.asarray(cfg.depths, dtype=np.float64)[None, :, None]  # (1, D, 1)
+    nb = int(np.ceil(2 * half / _BIN))
+    gap_bins = int(np.ceil((ft + 2 * cfg.margin) / _BIN))
+    centre_bin = int(half // _BIN)
+    bins = np.arange(nb)
     out = []
-    for a, rotations in zip(approaches, _frames(approaches, cfg.num_angles).reshape(len(approaches), -1, 3, 3),
-                            strict=True):
+    all_rotations = _frames(approaches, cfg.num_angles).reshape(len(approaches), -1, 3, 3)
+    for a, rotations in zip(approaches, all_rotations, strict=True):
         along = P_all @ a
         radial = np.linalg.norm(P_all - along[:, None] * a, axis=1)
         # Only points the hand can meet: within its cross-section, from its start pose to the fingertips.
-        near = (along >= min(cfg.depths) - back) & (along <= max(cfg.depths)) & (radial <= across)
+        near = (along >= depths.min() - back) & (along <= depths.max()) & (radial <= across)
         if near.sum() < cfg.min_points:
             continue
         P, N = P_all[near], N_all[near]
-        L = np.einsum("fji,nj->fni", rotations, P)  # (angles, n, 3) = (x approach, y closing, z height)
-        Ny = N @ rotations[:, :, 1].T  # (n, angles)
-        for f in range(len(rotations)):
-            x, y, z = L[f, :, 0], L[f, :, 1], L[f, :, 2]
-            near_z = np.abs(z) < fh
-            for depth in cfg.depths:
-                slab = near_z & (x >= depth - g.finger_length) & (x <= depth) & (np.abs(y) < half_w + ft)
-                if slab.sum() < cfg.min_points:
-                    continue
-                idx = np.flatnonzero(slab)
-                inside = idx[_cluster_around_zero(y[idx], ft + 2 * cfg.margin)]
-                if len(inside) < cfg.min_points:
-                    continue
-                y_lo, y_hi = y[inside].min(), y[inside].max()
-                width = (y_hi - y_lo) + 2 * cfg.margin
-                if width > g.max_width:
-                    continue
-                c = (y_lo + y_hi) / 2
-                yc = y - c
-                # Finger columns: everything a finger passes through from its start pose to the grasp.
-                col = near_z & (x >= depth - g.finger_length - cfg.approach_clearance) & (x <= depth)
-                if (col & (np.abs(yc) >= width / 2) & (np.abs(yc) <= width / 2 + ft)).any():
-                    continue
-                palm_x = depth - g.finger_length
-                palm = (x <= palm_x) & (x >= palm_x - g.palm_thickness - cfg.approach_clearance)
-                if (palm & (np.abs(yc) <= g.palm_width / 2) & (np.abs(z) <= g.palm_depth / 2)).any():
-                    continue
-                # Antipodal: share of the points near each jaw whose normal lies in its friction cone; the
-                # better jaw counts fully, the other half (a single view rarely sees both contact faces).
-                span = y_hi - y_lo
-                band = 0.25 * span + 0.004
-                sides = []
-                for sel in (yc[inside] <= -span / 2 + band, yc[inside] >= span / 2 - band):
-                    ny = np.abs(Ny[inside[sel], f])
-                    sides.append(float(np.mean(ny > cos_friction)) if len(ny) else 0.0)
-                terms = {
-                    "antipodal": (max(sides) + 0.5 * min(sides)) / 1.5,
-                    "support": min(len(inside) / 60.0, 1.0),
-                    "coverage": float(np.clip((depth - x[inside].min()) / g.finger_length, 0.0, 1.0)),
-                    "vertical": float(max(a @ -cloud.up, 0.0)),
-                    "width": 1.0 - width / g.max_width,
-                }
-                score = sum(cfg.weights.get(k, 0.0) * v for k, v in terms.items())
-                out.append((score, seed + c * rotations[f, :, 1], rotations[f], width, depth, terms))
+        x = (P @ a)[None, None, :]  # (1, 1, n): the same for every angle
+        y = (P @ rotations[:, :, 1].T).T[:, None, :]  # (A, 1, n)
+        z = (P @ rotations[:, :, 2].T).T[:, None, :]
+        near_z = np.abs(z) < fh
+        slab = near_z & (x >= depths - g.finger_length) & (x <= depths) & (np.abs(y) < half)  # (A, D, n)
+        A, D = slab.shape[:2]
+        # Occupancy profile along the closing axis; the cluster is the run around the seed between gaps a
+        # finger (plus margins) fits into.
+        b = np.clip(((y + half) // _BIN).astype(int), 0, nb - 1)  # (A, 1, n)
+        frame_id = (np.arange(A)[:, None, None] * D + np.arange(D)[None, :, None])
+        hits = np.bincount((frame_id * nb + b)[slab], minlength=A * D * nb).reshape(A, D, nb)
+        empty = hits == 0
+        start = np.concatenate([np.ones((A, D, 1), bool), empty[..., 1:] != empty[..., :-1]], axis=-1)
+        run = np.cumsum(start, axis=-1)
+        run_len = np.zeros((A, D, nb + 1), int)
+        np.add.at(run_len, (np.arange(A)[:, None, None], np.arange(D)[None, :, None], run), 1)
+        sep = empty & (np.take_along_axis(run_len, run, axis=-1) >= gap_bins)
+        left = np.where(sep & (bins < centre_bin), bins, -1).max(axis=-1)[..., None]
+        right = np.where(sep & (bins > centre_bin), bins, nb).min(axis=-1)[..., None]
+        inside = slab & (b > left) & (b < right)
+        count = inside.sum(-1)
+        y_lo = np.where(inside, y, np.inf).min(-1)
+        y_hi = np.where(inside, y, -np.inf).max(-1)
+        width = y_hi - y_lo + 2 * cfg.margin
+        ok = (count >= cfg.min_points) & (width <= g.max_width)
+        if not ok.any():
+            continue
+        c = np.where(ok, (y_lo + y_hi) / 2, 0.0)[..., None]
+        w = np.where(ok, width, 0.0)[..., None]
+        yc = np.abs(y - c)
+        # Finger columns: everything a finger passes through from its start pose to the grasp.
+        col = near_z & (x >= depths - g.finger_length - cfg.approach_clearance) & (x <= depths)
+        ok &= ~(col & (yc >= w / 2) & (yc <= w / 2 + ft)).any(-1)
+        palm_x = depths - g.finger_length
+        palm = (x <= palm_x) & (x >= palm_x - g.palm_thickness - cfg.approach_clearance)
+        ok &= ~(palm & (yc <= g.palm_width / 2) & (np.abs(z) <= g.palm_depth / 2)).any(-1)
+        if plane_offset is not None:
+            # Lowest finger and palm corners above the table plane (heights along ``up``).
+            h0 = float(up @ seed) + plane_offset
+            ua = float(up @ a)
+            uy, uz = (rotations[:, :, 1] @ up)[:, None], (rotations[:, :, 2] @ up)[:, None]  # (A, 1)
+            d2 = depths[..., 0]  # (1, D)
+            c2, w2 = c[..., 0], w[..., 0]
+            finger_y = np.minimum((c2 - w2 / 2 - ft) * uy, (c2 + w2 / 2 + ft) * uy)
+            finger = h0 + np.minimum(ua * d2, ua * (d2 - g.finger_length)) + finger_y - np.abs(uz) * fh
+            palm_low = (h0 + np.minimum(ua * (d2 - g.finger_length), ua * (d2 - g.finger_length - g.palm_thickness))
+                        + c2 * uy - np.abs(uy) * g.palm_width / 2 - np.abs(uz) * g.palm_depth / 2)
+            ok &= (finger >= cfg.table_clearance) & (palm_low >= cfg.table_clearance)
+        if not ok.any():
+            continue
+        # Antipodal: share of the points near each jaw whose normal lies in its friction cone; the better jaw
+        # counts fully, the other half (a single view rarely sees both contact faces).
+        span = (y_hi - y_lo)[..., None]
+        band = 0.25 * span + 0.004
+        good = (cos_friction < np.abs(N @ rotations[:, :, 1].T).T)[:, None, :]  # (A, 1, n)
+        ycs = y - c
+        sides = []
+        for jaw in (inside & (ycs <= -span / 2 + band), inside & (ycs >= span / 2 - band)):
+            sides.append((jaw & good).sum(-1) / np.maximum(jaw.sum(-1), 1))
+        antipodal = (np.maximum(*sides) + 0.5 * np.minimum(*sides)) / 1.5
+        x_min = np.where(inside, x, np.inf).min(-1)
+        terms = {
+            "antipodal": antipodal,
+            "support": np.minimum(count / 60.0, 1.0),
+            "coverage": np.clip((depths[..., 0] - x_min) / g.finger_length, 0.0, 1.0),
+            "vertical": np.full((A, D), max(float(a @ -up), 0.0)),
+            "width": 1.0 - width / g.max_width,
+        }
+        score = sum(cfg.weights.get(k, 0.0) * v for k, v in terms.items())
+        for ai, di in zip(*np.nonzero(ok), strict=True):
+            t = seed + c[ai, di, 0] * rotations[ai, :, 1]
+            out.append((float(score[ai, di]), t, rotations[ai], float(width[ai, di]), float(cfg.depths[di]),
+                        {k: float(v[ai, di]) for k, v in terms.items()}))
     return out
 
 
-def _visible_fingertips(grasps: list[Grasp], depth: np.ndarray, intrinsics, tolerance: float,
-                        geometry: GripperGeometry) -> np.ndarray:
-    """``(N,)`` bool: both fingertips of every grasp lie in front of (or near) the observed depth."""
-    if not grasps:
-        return np.zeros(0, bool)
-    t = np.stack([g.t for g in grasps])
-    R = np.stack([g.R for g in grasps])
-    w = np.array([g.width for g in grasps])
-    d = np.array([g.depth for g in grasps])
+def _visible_fingertips(t: np.ndarray, R: np.ndarray, w: np.ndarray, d: np.ndarray, depth: np.ndarray,
+                        intrinsics, tolerance: float, geometry: GripperGeometry) -> np.ndarray:
+    """``(N,)`` bool: both fingertips of grasps (t (N, 3), R (N, 3, 3), width, depth (N,)) lie in front of
+    (or near) the observed depth image."""
     off_y = (w / 2 + geometry.finger_thickness / 2)[:, None]
     pts = []
     for x in (d - 0.004, d - geometry.finger_length / 2):
@@ -293,24 +328,30 @@ def _visible_fingertips(grasps: list[Grasp], depth: np.ndarray, intrinsics, tole
     return ~hidden.any(axis=1)
 
 
-def nms(grasps: list[Grasp], distance: float = 0.03, angle_deg: float = 30.0) -> list[Grasp]:
-    """Greedy non-maximum suppression (highest score first): drop grasps within ``distance`` m and
-    ``angle_deg`` (180°-symmetric) of a kept one."""
-    order = sorted(grasps, key=lambda g: -g.score)
-    kept: list[Grasp] = []
-    if not order:
-        return kept
-    T = np.stack([g.t for g in order])
-    R = np.stack([g.R for g in order])
+def _nms_indices(t: np.ndarray, R: np.ndarray, score: np.ndarray, distance: float, angle_deg: float) -> np.ndarray:
+    """Indices kept by greedy NMS, best score first."""
+    order = np.argsort(-score, kind="stable")
+    t, R = t[order], R[order]
     alive = np.ones(len(order), bool)
+    kept = []
     for i in range(len(order)):
         if not alive[i]:
             continue
-        kept.append(order[i])
-        close = np.linalg.norm(T[i + 1 :] - T[i], axis=1) < distance
+        kept.append(i)
+        close = np.linalg.norm(t[i + 1 :] - t[i], axis=1) < distance
         close &= orientation_distance(R[i], R[i + 1 :]) < np.radians(angle_deg)
         alive[i + 1 :] &= ~close
-    return kept
+    return order[np.asarray(kept, dtype=int)]
+
+
+def nms(grasps: list[Grasp], distance: float = 0.03, angle_deg: float = 30.0) -> list[Grasp]:
+    """Greedy non-maximum suppression (highest score first): drop grasps within ``distance`` m and
+    ``angle_deg`` (180°-symmetric) of a kept one."""
+    if not grasps:
+        return []
+    idx = _nms_indices(np.stack([g.t for g in grasps]), np.stack([g.R for g in grasps]),
+                       np.array([g.score for g in grasps]), distance, angle_deg)
+    return [grasps[i] for i in idx]
 
 
 def candidates_from_cloud(
@@ -341,24 +382,36 @@ def candidates_from_cloud(
         weights = weights + 1e-12
     n = min(cfg.num_seeds, len(eligible))
     seeds = rng.choice(eligible, size=n, replace=False, p=weights / weights.sum())
-    tree = cKDTree(cloud.points)
+    obstacle = ~cloud.table
+    points, normals = cloud.points[obstacle], cloud.normals[obstacle]
+    tree = cKDTree(points)
     cos_friction = np.cos(np.radians(cfg.friction_deg))
-    grasps = []
+    raw = []
     for s in seeds:
         approaches = _approach_directions(cloud.up, cloud.normals[s], cfg)
-        for score, t, R, width, grasp_depth, terms in _evaluate_seed(cloud, tree, int(s), cfg, approaches,
-                                                                     cos_friction):
-            if attention_center is not None:
-                w = float(gaussian_attention(t, np.asarray(attention_center, float), attention_sigma))
-                terms["attention"] = w
-                score *= w
-            grasps.append(Grasp(t=t, R=R, width=float(width), depth=float(grasp_depth), score=float(score),
-                                height=cfg.gripper.finger_height, extras={"terms": terms, "source": "geometric"}))
+        raw += _evaluate_seed(points, normals, tree, cloud.points[s], cloud.up, cloud.plane_offset, cfg, approaches,
+                              cos_friction)
+    if not raw:
+        return []
+    score = np.array([r[0] for r in raw])
+    t = np.stack([r[1] for r in raw])
+    R = np.stack([r[2] for r in raw])
+    width = np.array([r[3] for r in raw])
+    grasp_depth = np.array([r[4] for r in raw])
+    if attention_center is not None:
+        attention = gaussian_attention(t, np.asarray(attention_center, float), attention_sigma)
+        score = score * attention
+        for r, w in zip(raw, attention, strict=True):
+            r[5]["attention"] = float(w)
+    keep = np.ones(len(raw), bool)
     if depth is not None and intrinsics is not None:
-        keep = _visible_fingertips(grasps, np.asarray(depth, np.float64), intrinsics, cfg.occlusion_tolerance,
-                                   cfg.gripper)
-        grasps = [g for g, k in zip(grasps, keep, strict=True) if k]
-    return nms(grasps, cfg.nms_distance, cfg.nms_angle_deg)[: cfg.max_candidates]
+        keep = _visible_fingertips(t, R, width, grasp_depth, np.asarray(depth, np.float64), intrinsics,
+                                   cfg.occlusion_tolerance, cfg.gripper)
+    idx = np.flatnonzero(keep)
+    chosen = idx[_nms_indices(t[idx], R[idx], score[idx], cfg.nms_distance, cfg.nms_angle_deg)][: cfg.max_candidates]
+    return [Grasp(t=t[i], R=R[i], width=float(width[i]), depth=float(grasp_depth[i]), score=float(score[i]),
+                  height=cfg.gripper.finger_height, extras={"terms": raw[i][5], "source": "geometric"})
+            for i in chosen]
 
 
 def generate_candidates(
