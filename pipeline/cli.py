@@ -10,3 +10,6 @@ def register(app: typer.Typer) -> None:
     from pipeline import grasp_cli
 
     grasp_cli.register(app)
+    from pipeline import eval_cli
+
+    eval_cli.register(app)

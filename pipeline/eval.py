@@ -266,6 +266,73 @@ def run_plan(
     return written
 
 
+@dataclass
+class EvalOptions:
+    """The arguments of ``membank eval`` (see its ``--help``)."""
+
+    bank: Path
+    out: Path
+    episodes: int = 10
+    seed: int = 0
+    tasks: list[str] | None = None
+    scenes: list[str] | None = None
+    methods: list[str] | None = None
+    backend: str | None = None
+    weights: dict[str, str] = field(default_factory=dict)
+    workers: int = 1
+    progress: bool = True
+    tasks_csv: Path | None = None
+
+
+def _episode_runner(bank: str, backend: str | None, weights: dict[str, str], tasks_csv: str | None) -> EpisodeRunner:
+    """Per worker: open the bank once, then prepare each episode and run its methods on it."""
+    from pipeline.sim.episode import Runtime, prepare_episode, run_methods
+    from pipeline.sim.tasks import TASKS_CSV, load_tasks
+
+    table = load_tasks(tasks_csv or TASKS_CSV)
+    runtime = Runtime(bank, backend, weights)
+
+    def run(spec: EpisodeSpec, methods: Sequence[Method]) -> list[EpisodeRecord]:
+        prep = prepare_episode(table[spec.task], spec.scene, spec.seed)
+        try:
+            return run_methods(prep, list(methods), runtime)
+        finally:
+            prep.close()
+
+    return run
+
+
+def run_eval(options: EvalOptions) -> dict:
+    """``membank eval``: run what is missing of the suite, then write and return the report."""
+    from functools import partial
+
+    from membank.bank import Bank
+    from pipeline.sim.tasks import TASKS_CSV, load_tasks
+
+    Bank.open(options.bank)  # a clear error before any worker starts
+    table = load_tasks(options.tasks_csv or TASKS_CSV)
+    tasks = options.tasks or list(table)
+    unknown = [t for t in tasks if t not in table]
+    if unknown:
+        raise ValueError(f"unknown tasks {unknown}; known: {', '.join(table)}")
+    methods = resolve_methods(options.methods or DEFAULT_METHODS, [b for b in options.weights if b != options.backend])
+    suite = build_suite(tasks, options.scenes or SCENES, options.episodes, options.seed)
+    store = RecordStore(options.out)
+    work = plan(suite, methods, store.done())
+    factory = partial(_episode_runner, str(options.bank), options.backend, dict(options.weights),
+                      str(options.tasks_csv) if options.tasks_csv else None)
+    run_plan(work, factory, store, options.workers, options.progress)
+    meta = {
+        "bank": str(options.bank),
+        "episodes per (task, scene)": options.episodes,
+        "seeds": f"{options.seed}…{options.seed + options.episodes - 1}",
+        "tasks": len(tasks),
+        "scenes": ",".join(options.scenes or SCENES),
+        "backend": options.backend or "default",
+    }
+    return write_report(options.out, [m.name for m in methods], meta)
+
+
 # ------------------------------------------------------------------------------------------------ report
 
 
@@ -458,7 +525,7 @@ def write_report(out: str | os.PathLike, method_order: Sequence[str], meta: dict
     """Read ``OUT/episodes.jsonl`` and write ``report.md``, ``report.json``, ``sr.png``; returns the report."""
     out = Path(out)
     records = RecordStore(out).load()
-    report = build_report(records, method_order, meta)
+    report = build_report(records, method_order or list(METHODS), meta)
     (out / REPORT_JSON).write_text(json.dumps(_finite(report), indent=2, allow_nan=False))
     (out / REPORT_MD).write_text(render_markdown(report) + "\n")
     render_plot(report, out / REPORT_PNG)

@@ -278,3 +278,98 @@ def write_rrd(path: str | Path, prep: PreparedEpisode, record: EpisodeRecord, de
     rec.chosen(decided.grasp, summary)
     rec.rec.log("episode/after", rr.Image(after_image(prep)))
     return rec.close()
+
+
+# ------------------------------------------------------------------------------------------- methods
+
+
+class Runtime:
+    """What deciding needs, built once per process: the bank, feature backends, and per-method configs.
+
+    Args:
+        bank: path of the affordance memory bank.
+        backend: the default feature backend name (None = the runtime's default).
+        weights: backend name → local weights path, for model backends.
+        candidate_config: overrides of the grasp candidate sampler (a lighter budget than the runtime's
+            default keeps an evaluation affordable on a laptop; see :data:`EVAL_CANDIDATES`).
+    """
+
+    def __init__(self, bank, backend: str | None = None, weights: dict[str, str] | None = None,
+                 candidate_config: dict | None = None, min_lift: float = 0.10) -> None:
+        from membank.bank import Bank
+
+        self.bank = Bank.open(bank)
+        self.backend = backend
+        self.weights = dict(weights or {})
+        self.candidate_config = dict(EVAL_CANDIDATES if candidate_config is None else candidate_config)
+        self.min_lift = min_lift
+        self._categories: dict[str, str] | None = None
+
+    def bank_category(self, category: str) -> str | None:
+        """The bank's category name for a synthetic-world category (its HOI4D name), if the bank has it."""
+        if self._categories is None:
+            from pipeline.sim.catalog import categories
+
+            con = self.bank.connect()
+            try:
+                present = {r[0] for r in con.execute("SELECT DISTINCT category FROM bank").fetchall()}
+            finally:
+                con.close()
+            self._categories = {n: c.hoi4d_name for n, c in categories().items() if c.hoi4d_name in present}
+        return self._categories.get(category)
+
+    def decide(self, prep: PreparedEpisode, method) -> MethodDecision:
+        """Run ``method`` (a :class:`pipeline.eval.Method`) on the episode's observation and gestures."""
+        if method.retrieval == "random":
+            return self._random_point(prep)
+        return self._pipeline(prep, method)
+
+    def _pipeline(self, prep: PreparedEpisode, method) -> MethodDecision:
+        raise NotImplementedError("pipeline.decide is not available yet")
+
+    def _random_point(self, prep: PreparedEpisode) -> MethodDecision:
+        raise NotImplementedError("pipeline.decide is not available yet")
+
+
+# The grasp sampler budget of the evaluation: about a tenth of the runtime default's work per call, which
+# kept oracle success on 5 cluttered tasks (4/5 vs 3/5 with the default budget) at a quarter of the time.
+EVAL_CANDIDATES = {"num_seeds": 24, "approach_azimuths": 4, "num_angles": 6, "depths": (0.015, 0.03)}
+
+
+def run_methods(prep: PreparedEpisode, methods, runtime: Runtime, rrd: str | Path | None = None) -> list[EpisodeRecord]:
+    """Every method on one prepared episode, in order; a failing method is recorded and the others go on."""
+    records = []
+    for method in methods:
+        t = time.perf_counter()
+        try:
+            decided = runtime.decide(prep, method)
+        except Exception as exc:  # one method's failure must not cost the episode's other methods
+            decided = MethodDecision(None, None, error=f"{type(exc).__name__}: {exc}")
+        decided.timings.setdefault("decide", time.perf_counter() - t)
+        rec = score(prep, method.name, decided, runtime.min_lift)
+        rec.timings.update({f"prepare_{k}": v for k, v in prep.timings.items()})
+        records.append(rec)
+        if rrd is not None:
+            path = Path(rrd)
+            if len(methods) > 1:
+                path = path.with_name(f"{path.stem}.{method.name.replace(':', '_')}{path.suffix or '.rrd'}")
+            path.parent.mkdir(parents=True, exist_ok=True)
+            write_rrd(path, prep, rec, decided)
+    return records
+
+
+def run_episode(bank, task: str, scene: str, seed: int, methods, backend: str | None = None,
+                weights: dict[str, str] | None = None, rrd: str | Path | None = None,
+                config: EpisodeConfig | None = None, tasks_csv=None) -> list[EpisodeRecord]:
+    """``membank episode``: prepare one episode, run ``methods`` on it, optionally write rerun recordings."""
+    from pipeline.sim.tasks import TASKS_CSV, load_tasks
+
+    table = load_tasks(tasks_csv or TASKS_CSV)
+    if task not in table:
+        raise ValueError(f"unknown task {task!r}; known: {', '.join(table)}")
+    runtime = Runtime(bank, backend, weights)
+    prep = prepare_episode(table[task], scene, seed, config)
+    try:
+        return run_methods(prep, methods, runtime, rrd)
+    finally:
+        prep.close()

@@ -1,0 +1,121 @@
+"""``membank episode`` (one simulated grasp episode) and ``membank eval`` (the task suite, scored like the paper).
+
+The simulator, the runtime and the bank are imported inside the commands, so ``membank --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import typer
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``episode`` and ``eval`` to ``app``."""
+    app.command("episode", no_args_is_help=True)(episode)
+    app.command("eval", no_args_is_help=True)(evaluate)
+
+
+def _split(values: list[str] | None) -> list[str]:
+    return [v.strip() for item in (values or []) for v in item.split(",") if v.strip()]
+
+
+def _weights(items: list[str] | None) -> dict[str, str]:
+    out = {}
+    for item in _split(items):
+        name, sep, path = item.partition("=")
+        if not sep or not name or not path:
+            raise typer.BadParameter(f"expected NAME=PATH, got {item!r}", param_hint="--backend-weights")
+        out[name] = path
+    return out
+
+
+def episode(
+    bank: Path = typer.Option(..., "--bank", help="Affordance memory bank (a folder made by `membank ingest`)."),
+    task: str = typer.Option(..., "--task", help="Task name from datasets/synthetic/tasks.csv, e.g. mug.handle."),
+    scene: str = typer.Option("clutter", "--scene", help="'single' (the object alone) or 'clutter' (3–6 objects)."),
+    seed: int = typer.Option(0, "--seed", help="Episode seed: same task, scene and seed → the same episode."),
+    methods: list[str] | None = typer.Option(
+        None, "--method", "-m",
+        help="Method(s) to run on the episode (repeat or comma-separate): full, no_pointing, no_transfer, "
+        "no_rotation, no_grasp_gesture, no_generator, robo_abc, ram, random_point, backend:<name>. Default: full.",
+    ),
+    backend: str | None = typer.Option(None, "--backend", help="Default feature backend (default: the runtime's)."),
+    backend_weights: list[str] | None = typer.Option(
+        None, "--backend-weights", help="NAME=PATH of local model weights for a backend (repeatable)."),
+    rrd: Path | None = typer.Option(
+        None, "--rrd", help="Write a rerun recording here (with several methods: one file per method, "
+        "suffixed with its name)."),
+    as_json: bool = typer.Option(False, "--json", help="Print the records as JSON lines instead of a summary."),
+) -> None:
+    """Run one grasp episode on the simulated SR3: scene → observation → pointing and grasp gestures →
+    pipeline.decide → execution → score (success = lifted and held with both fingers on the intended part;
+    DTM of the contact point against the part's mask)."""
+    from pipeline.eval import resolve_methods
+    from pipeline.sim.episode import run_episode
+
+    try:
+        chosen = resolve_methods(_split(methods) or ["full"])
+        records = run_episode(bank, task, scene, seed, chosen, backend=backend, weights=_weights(backend_weights),
+                              rrd=rrd)
+    except (FileNotFoundError, ValueError, KeyError) as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from None
+    for r in records:
+        if as_json:
+            typer.echo(json.dumps(r.to_json(), sort_keys=True))
+        else:
+            dtm = "–" if r.dtm != r.dtm else f"{r.dtm:.3f}"
+            typer.echo(f"{r.method:18s} {r.episode}  {r.outcome:15s} success={r.success} lifted={r.lifted} "
+                       f"part_contact={r.part_contact} DTM={dtm}" + (f"  ({r.error})" if r.error else ""))
+
+
+def evaluate(
+    bank: Path = typer.Option(..., "--bank", help="Affordance memory bank (a folder made by `membank ingest`)."),
+    out: Path = typer.Option(..., "--out", "-o", help="Results folder: episodes.jsonl (resume state), report.md, "
+                                                      "report.json, sr.png."),
+    episodes: int = typer.Option(10, "--episodes", "-n", help="Seeds per (task, scene)."),
+    seed: int = typer.Option(0, "--seed", help="First episode seed; episodes use seed … seed + n − 1."),
+    tasks: list[str] | None = typer.Option(None, "--tasks", "-t", help="Tasks (default: every task of the table)."),
+    scenes: list[str] | None = typer.Option(None, "--scenes", help="Scene kinds (default: single,clutter)."),
+    methods: list[str] | None = typer.Option(
+        None, "--methods", "-m",
+        help="Methods (default: every ablation and baseline; see `membank episode --help` for the names).",
+    ),
+    backend: str | None = typer.Option(None, "--backend", help="Default feature backend (default: the runtime's)."),
+    backend_weights: list[str] | None = typer.Option(
+        None, "--backend-weights",
+        help="NAME=PATH of local model weights; each named backend also gets a full-pipeline row "
+        "(the paper's SD → SD-DINOv2 → CLIP rows), e.g. clip=/models/clip-vit-base-patch32.",
+    ),
+    workers: int = typer.Option(min(2, os.cpu_count() or 1), "--workers", "-j", help="Worker processes."),
+    progress: bool = typer.Option(True, "--progress/--no-progress", help="Show the progress bar."),
+    report_only: bool = typer.Option(False, "--report-only", help="Only rewrite the report from episodes.jsonl."),
+) -> None:
+    """Evaluate GAT-Grasp in simulation: every task × scene × seed, every method on the same episodes;
+    prints and writes the per-task SR table, the ablation/baseline table with 95% intervals (Wilson for SR,
+    bootstrap for DTM), seen vs unseen, and paired differences to the full pipeline. Resumable: re-run
+    the same command to finish an interrupted run."""
+    from pipeline.eval import EvalOptions, RecordStore, run_eval, write_report
+
+    try:
+        if report_only:
+            previous = out / "report.json"
+            meta = json.loads(previous.read_text()).get("meta", {}) if previous.exists() else {}
+            write_report(out, [], meta)
+        else:
+            options = EvalOptions(
+                bank=bank, out=out, episodes=episodes, seed=seed, tasks=_split(tasks) or None,
+                scenes=_split(scenes) or None, methods=_split(methods) or None, backend=backend,
+                weights=_weights(backend_weights), workers=workers, progress=progress,
+            )
+            run_eval(options)
+    except (FileNotFoundError, ValueError, KeyError) as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from None
+    typer.echo((out / "report.md").read_text())
+    errors = sum(r.outcome == "error" for r in RecordStore(out).load())
+    if errors:
+        typer.echo(f"note: {errors} runs ended in an error; see 'error' in {out / 'episodes.jsonl'}", err=True)
