@@ -24,7 +24,7 @@ $(STAMP): requirements.txt pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(PY) -m membank.demo --out $(DEMO)
+	$(PY) -m pipeline.demo --out $(DEMO)
 
 test: $(STAMP)
 	$(VENV)/bin/ruff check .
