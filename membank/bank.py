@@ -12,17 +12,21 @@ Layout (path templates below)::
 The Parquet shards are the truth; ``manifest.json`` is a summary rewritten after each shard is in place.
 A crash between the two leaves a complete shard and a stale manifest, which the next append repairs
 (counts are recomputed from the shards). There is one writer at a time (an advisory lock file).
+
+A bank may live in a local folder or at any URI pyarrow's filesystem layer resolves (``file:///…``,
+``s3://bucket/bank``): every file access goes through :mod:`membank.storage`. On object stores there are
+no locks and no renames (an object PUT is atomic by itself), so a remote bank has a single writer, the
+ingest driver. For local banks ``bank.root`` is a ``Path``; for remote ones it is a
+:class:`membank.storage.Location` (``/`` and ``str`` work on both).
 """
 
 from __future__ import annotations
 
 import contextlib
 import datetime as dt
-import fcntl
 import json
 import os
 import re
-import uuid
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,7 +34,8 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from membank import schema
+from membank import schema, storage
+from membank.storage import Location
 
 MANIFEST_FILE = "manifest.json"
 TRIPLETS_DIR = "triplets"
@@ -67,29 +72,31 @@ class AppendResult:
 
     appended: int
     skipped: int
-    shard: Path | None
+    shard: Path | Location | None
 
 
 class Bank:
     """An affordance memory bank folder. Use :meth:`create` or :meth:`open`."""
 
-    def __init__(self, root: Path, manifest: dict) -> None:
-        self.root = root
+    def __init__(self, root: str | os.PathLike | Location, manifest: dict) -> None:
+        self.location = storage.resolve(root)
+        self.root: Path | Location = self.location.local_path() if self.location.is_local else self.location
         self.manifest = manifest
         self._ids: set[str] | None = None
 
     # ------------------------------------------------------------------ opening
     @classmethod
     def create(cls, path: str | os.PathLike, exist_ok: bool = False) -> Bank:
-        """Create an empty bank at ``path`` (an empty or missing folder); ``exist_ok`` opens an existing bank."""
-        root = Path(path)
+        """Create an empty bank at ``path`` (an empty or missing folder, or a URI); ``exist_ok`` opens an
+        existing bank."""
+        root = storage.resolve(path)
         if (root / MANIFEST_FILE).exists():
             if exist_ok:
                 return cls.open(root)
             raise BankError(f"{root} is already a bank")
-        if root.exists() and (not root.is_dir() or any(root.iterdir())):
+        if root.exists() and (not root.is_dir() or root.iterdir()):
             raise BankError(f"{root} exists and is not an empty folder; refusing to create a bank there")
-        (root / TRIPLETS_DIR).mkdir(parents=True, exist_ok=True)
+        (root / TRIPLETS_DIR).mkdir()
         now = _now()
         manifest = {
             "format": BANK_FORMAT,
@@ -105,16 +112,16 @@ class Bank:
 
     @classmethod
     def open(cls, path: str | os.PathLike) -> Bank:
-        """Open an existing bank, or raise :class:`BankError` naming what is wrong."""
-        root = Path(path)
+        """Open an existing bank (a folder or a URI), or raise :class:`BankError` naming what is wrong."""
+        root = storage.resolve(path)
         manifest_path = root / MANIFEST_FILE
-        if not root.is_dir():
-            raise BankError(f"{root} is not a bank: no such folder")
         if not manifest_path.is_file():
+            if not root.is_dir():
+                raise BankError(f"{root} is not a bank: no such folder")
             raise BankError(f"{root} is not a bank: {MANIFEST_FILE} is missing")
         try:
             manifest = json.loads(manifest_path.read_text())
-        except json.JSONDecodeError as exc:
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
             raise BankError(f"{manifest_path} is not valid JSON: {exc}") from exc
         if not isinstance(manifest, dict) or manifest.get("format") != BANK_FORMAT:
             raise BankError(f"{manifest_path} is not a membank manifest (format != '{BANK_FORMAT}')")
@@ -135,24 +142,31 @@ class Bank:
     def runs_dir(self) -> Path:
         return self.root / RUNS_DIR
 
-    def shards(self) -> list[Path]:
+    def shards(self) -> list[Path | Location]:
         """Committed triplet shards, sorted by name (temp files never match)."""
-        return sorted(self.triplets_dir.glob(SHARD_GLOB))
+        return [self._public(s) for s in (self.location / TRIPLETS_DIR).glob(SHARD_GLOB)]
 
-    def run_dir(self, run_id: str) -> Path:
+    def run_dir(self, run_id: str) -> Path | Location:
         """``BANK/runs/<run_id>/`` (created)."""
         _check_run_id(run_id)
-        path = self.runs_dir / run_id
-        path.mkdir(parents=True, exist_ok=True)
-        return path
+        loc = self.location / RUNS_DIR / run_id
+        loc.mkdir()
+        return self._public(loc)
+
+    def _public(self, loc: Location) -> Path | Location:
+        """What callers get for a file of this bank: a ``Path`` when local (as before URIs), else the Location."""
+        return loc.local_path() if loc.is_local else loc
+
+    def _shard_locations(self) -> list[Location]:
+        return (self.location / TRIPLETS_DIR).glob(SHARD_GLOB)
 
     # ------------------------------------------------------------------ writing
     def triplet_ids(self) -> set[str]:
         """Every triplet_id already in the bank (cached after the first call)."""
         if self._ids is None:
             ids: set[str] = set()
-            for shard in self.shards():
-                ids.update(pq.read_table(shard, columns=["triplet_id"]).column("triplet_id").to_pylist())
+            for shard in self._shard_locations():
+                ids.update(_read_parquet(shard, columns=["triplet_id"]).column("triplet_id").to_pylist())
             self._ids = ids
         return self._ids
 
@@ -185,24 +199,20 @@ class Bank:
         with self._locked():
             self._record(run_id, info=info)
 
-    def _write_shard(self, table: pa.Table, run_id: str) -> Path:
-        self.triplets_dir.mkdir(parents=True, exist_ok=True)
+    def _write_shard(self, table: pa.Table, run_id: str) -> Path | Location:
+        folder = self.location / TRIPLETS_DIR
+        folder.mkdir()
+        taken = {s.name for s in folder.iterdir()}  # one listing, not one request per candidate name
         index = 0
-        while (self.triplets_dir / SHARD_TEMPLATE.format(run_id=run_id, index=index)).exists():
+        while SHARD_TEMPLATE.format(run_id=run_id, index=index) in taken:
             index += 1
-        final = self.triplets_dir / SHARD_TEMPLATE.format(run_id=run_id, index=index)
-        tmp = self.triplets_dir / f".tmp-{uuid.uuid4().hex}.parquet"
-        try:
-            pq.write_table(table, tmp, compression="zstd")
-            _fsync_file(tmp)
-            os.replace(tmp, final)
-            _fsync_dir(self.triplets_dir)
-        finally:
-            tmp.unlink(missing_ok=True)
-        return final
+        final = folder / SHARD_TEMPLATE.format(run_id=run_id, index=index)
+        # temp file + fsync + rename locally; one whole-object PUT on object stores (membank.storage)
+        final.write_atomic(lambda out: pq.write_table(table, out, compression="zstd"))
+        return self._public(final)
 
     def _record(
-        self, run_id: str, appended: pa.Table | None = None, skipped: int = 0, shard: Path | None = None,
+        self, run_id: str, appended: pa.Table | None = None, skipped: int = 0, shard: Path | Location | None = None,
         info: dict | None = None,
     ) -> None:
         manifest = self._reread_manifest()
@@ -234,21 +244,21 @@ class Bank:
         manifest["counts"] = counts
         manifest["sources"] = sources
         manifest["updated"] = _now()
-        _write_json_atomic(self.root / MANIFEST_FILE, manifest)
+        _write_json_atomic(self.location / MANIFEST_FILE, manifest)
         self.manifest = manifest
 
     def _reread_manifest(self) -> dict:
         try:
-            return json.loads((self.root / MANIFEST_FILE).read_text())
+            return json.loads((self.location / MANIFEST_FILE).read_text())
         except (OSError, json.JSONDecodeError):
             return dict(self.manifest)
 
     def _count(self) -> tuple[dict, dict]:
-        shards = self.shards()
+        shards = self._shard_locations()
         sources: dict[str, int] = {}
         total = 0
         for shard in shards:
-            col = pq.read_table(shard, columns=["source"]).column("source")
+            col = _read_parquet(shard, columns=["source"]).column("source")
             total += len(col)
             for value, n in zip(*_value_counts(col), strict=True):
                 sources[value] = sources.get(value, 0) + n
@@ -256,30 +266,24 @@ class Bank:
 
     @contextlib.contextmanager
     def _locked(self) -> Iterator[None]:
-        with open(self.root / LOCK_FILE, "a+") as fh:
-            fcntl.flock(fh, fcntl.LOCK_EX)
-            try:
-                yield
-            finally:
-                fcntl.flock(fh, fcntl.LOCK_UN)
+        with (self.location / LOCK_FILE).lock():
+            yield
 
     # ------------------------------------------------------------------ reading
     def read_triplets(self, columns: list[str] | None = None) -> pa.Table:
         """All triplet rows (no curation applied) as one Arrow table."""
-        shards = self.shards()
+        shards = self._shard_locations()
         if not shards:
             table = schema.empty_table()
             return table.select(columns) if columns else table
         return pa.concat_tables(
-            [pq.read_table(s, columns=columns) for s in shards], promote_options="permissive"
+            [_read_parquet(s, columns=columns) for s in shards], promote_options="permissive"
         )
 
     def embedding_models(self) -> list[str]:
         """Names of the folders under ``BANK/embeddings/`` that hold at least one Parquet file."""
-        base = self.root / EMBEDDINGS_DIR
-        if not base.is_dir():
-            return []
-        return sorted(p.name for p in base.iterdir() if p.is_dir() and any(p.glob("*.parquet")))
+        base = self.location / EMBEDDINGS_DIR
+        return sorted(p.name for p in base.iterdir() if p.is_dir() and p.glob("*.parquet"))
 
     def connect(self, database: str = ":memory:"):
         """A DuckDB connection with the views ``triplets``, ``curation``, ``bank`` and ``embeddings_<model>``.
@@ -294,29 +298,25 @@ class Bank:
         import duckdb
 
         con = duckdb.connect(database)
-        if self.shards():
-            con.execute(
-                "CREATE VIEW triplets AS SELECT * FROM read_parquet("
-                f"{_sql_str(self.triplets_dir / SHARD_GLOB)}, union_by_name = true)"
-            )
+        if self._shard_locations():
+            source = _parquet_source(con, "triplets", self.location / TRIPLETS_DIR, SHARD_GLOB)
+            con.execute(f"CREATE VIEW triplets AS SELECT * FROM {source}")
         else:
             con.register("_empty_triplets", schema.empty_table())
             con.execute("CREATE VIEW triplets AS SELECT * FROM _empty_triplets")
-        curation_dir = self.root / CURATION_DIR
-        if curation_dir.is_dir() and any(curation_dir.glob("*.parquet")):
+        curation_dir = self.location / CURATION_DIR
+        if curation_dir.glob("*.parquet"):
             cols = ", ".join(f"CAST({f.name} AS {_duck_type(f.type)}) AS {f.name}" for f in CURATION_SCHEMA)
-            con.execute(
-                f"CREATE VIEW curation AS SELECT {cols} FROM read_parquet("
-                f"{_sql_str(curation_dir / '*.parquet')}, union_by_name = true)"
-            )
+            source = _parquet_source(con, "curation", curation_dir, "*.parquet")
+            con.execute(f"CREATE VIEW curation AS SELECT {cols} FROM {source}")
         else:
             cols = ", ".join(f"CAST(NULL AS {_duck_type(f.type)}) AS {f.name}" for f in CURATION_SCHEMA)
             con.execute(f"CREATE VIEW curation AS SELECT {cols} WHERE false")
         con.execute(BANK_VIEW_SQL)
         for model in self.embedding_models():
             name = "embeddings_" + re.sub(r"\W", "_", model)
-            path = self.root / EMBEDDINGS_DIR / model / "*.parquet"
-            con.execute(f'CREATE VIEW "{name}" AS SELECT * FROM read_parquet({_sql_str(path)}, union_by_name = true)')
+            source = _parquet_source(con, name, self.location / EMBEDDINGS_DIR / model, "*.parquet")
+            con.execute(f'CREATE VIEW "{name}" AS SELECT * FROM {source}')
         return con
 
     def __repr__(self) -> str:
@@ -348,6 +348,29 @@ def _duck_type(t: pa.DataType) -> str:
     return "VARCHAR"
 
 
+def _read_parquet(loc: Location, columns: list[str] | None = None) -> pa.Table:
+    return pq.read_table(loc.path, columns=columns, filesystem=loc.fs)
+
+
+def _parquet_source(con, name: str, folder: Location, pattern: str) -> str:
+    """A FROM-clause source for the Parquet files ``folder/pattern``, columns unified by name.
+
+    Local folders: DuckDB's own ``read_parquet`` glob (lazy, parallel). Other filesystems (DuckDB would
+    need its httpfs extension and credentials of its own): a pyarrow dataset over the same files, read
+    through pyarrow's filesystem, registered on the connection under ``_src_<name>``.
+    """
+    if folder.is_local:
+        return f"read_parquet({_sql_str(folder.local_path() / pattern)}, union_by_name = true)"
+    import pyarrow.dataset as ds
+
+    files = [f.path for f in folder.glob(pattern)]
+    unified = pa.unify_schemas([pq.read_schema(f, filesystem=folder.fs) for f in files],
+                               promote_options="permissive")
+    registered = "_src_" + re.sub(r"\W", "_", name)
+    con.register(registered, ds.dataset(files, schema=unified, filesystem=folder.fs, format="parquet"))
+    return f'"{registered}"'
+
+
 def _sql_str(path: Path | str) -> str:
     return "'" + str(path).replace("'", "''") + "'"
 
@@ -366,29 +389,5 @@ def _now() -> str:
     return dt.datetime.now(dt.UTC).isoformat(timespec="seconds")
 
 
-def _write_json_atomic(path: Path, obj: object) -> None:
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
-    try:
-        tmp.write_text(json.dumps(obj, indent=2, sort_keys=False) + "\n")
-        _fsync_file(tmp)
-        os.replace(tmp, path)
-        _fsync_dir(path.parent)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
-def _fsync_file(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def _fsync_dir(path: Path) -> None:
-    with contextlib.suppress(OSError):
-        fd = os.open(path, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
+def _write_json_atomic(loc: Location, obj: object) -> None:
+    loc.write_text(json.dumps(obj, indent=2, sort_keys=False) + "\n")

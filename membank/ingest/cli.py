@@ -26,17 +26,28 @@ def register(app: typer.Typer) -> None:
 
 @ingest_app.command("hoi4d")
 def ingest_hoi4d(
-    root: Path = typer.Argument(..., help="HOI4D dataset folder: clips under it (merged layout) and/or the "
-                                          "archive folders HOI4D_release/, HOI4D_depth_video/, HOI4D_annotations/, "
-                                          "handpose/ or Hand_pose/, camera_params/."),
-    out: Path = typer.Option(..., "--out", "-o", help="Bank folder (created when missing, appended to otherwise)."),
+    root: str = typer.Argument(..., help="HOI4D dataset folder (or file:// URI): clips under it (merged layout) "
+                                         "and/or the archive folders HOI4D_release/, HOI4D_depth_video/, "
+                                         "HOI4D_annotations/, handpose/ or Hand_pose/, camera_params/."),
+    out: str = typer.Option(..., "--out", "-o", help="Bank folder or URI (file://…, s3://…; created when missing, "
+                                                     "appended to otherwise)."),
     clips: Path | None = typer.Option(None, "--clips", help="Clip list (release.txt style, CRLF ok); default: "
                                                             "every clip folder found under the roots."),
     categories: list[str] | None = typer.Option(None, "--categories", "-c",
                                                 help="Only these categories (names like Mug or ids like C2; "
                                                      "repeat or comma-separate)."),
     limit: int | None = typer.Option(None, "--limit", help="Process at most this many clips (after filtering)."),
-    workers: int = typer.Option(os.cpu_count() or 1, "--workers", "-j", help="Worker processes (1 = in-process)."),
+    workers: int | None = typer.Option(None, "--workers", "-j", help="Clips processed at once. local: worker "
+                                                                     "processes (1 = in-process; default: the cores "
+                                                                     "here); ray: tasks in flight (default: the "
+                                                                     "cluster's CPUs)."),
+    engine: str = typer.Option("local", "--engine", help="local: processes on this machine; ray: Ray tasks on a "
+                                                         "cluster (--address). Same bank, failures and resume."),
+    address: str | None = typer.Option(None, "--address", help="--engine ray: an existing cluster ('auto', "
+                                                               "'ray://head:10001', 'host:6379'); default: start a "
+                                                               "local one for this job."),
+    retries: int = typer.Option(3, "--retries", help="--engine ray: reruns of a clip whose worker died; then it is "
+                                                     "a failure record (stage 'worker') that a resume retries."),
     run_id: str | None = typer.Option(None, "--run-id", help="Run name under BANK/runs/. Default: derived from the "
                                                              "root and the selection, so the same command resumes."),
     resume: bool = typer.Option(True, "--resume/--no-resume", help="Skip clips this run already finished "
@@ -69,12 +80,24 @@ def ingest_hoi4d(
     Parallel over clips and resumable: re-run the same command after a crash or Ctrl-C. Each bad clip gets a
     failure record in BANK/runs/<run-id>/failures.jsonl and the exit code is 1 when any clip failed.
     """
+    from membank import storage
     from membank.ingest import jobs
     from membank.ingest.contact import MiningOptions
     from membank.ingest.hoi4d import Hoi4dRoots
 
+    if engine not in jobs.ENGINES:
+        typer.echo(f"error: --engine must be one of {', '.join(jobs.ENGINES)}, not {engine!r}", err=True)
+        raise typer.Exit(2)
+    if engine != "ray" and address is not None:
+        typer.echo("error: --address needs --engine ray", err=True)
+        raise typer.Exit(2)
     cats = [c for item in (categories or []) for c in item.split(",") if c.strip()]
     try:
+        root_loc = storage.resolve(root)
+        if not root_loc.is_local:
+            raise ValueError(f"dataset root {root}: only local folders and file:// URIs are read (the bank may be "
+                             "on any pyarrow filesystem)")
+        root = root_loc.local_path()
         roots = Hoi4dRoots.discover(root, rgb=rgb_root, depth=depth_root, annotations=annotation_root,
                                     hands=hand_root, camera_params=camera_root)
         selected = jobs.select_clips(roots, clips, cats, limit)
@@ -96,21 +119,34 @@ def ingest_hoi4d(
         mining=MiningOptions(crop_size=crop_size, num_contact_points=contact_points, mano_dir=mano),
         shift_raw_masks=shift_raw_masks,
     )
-    if not resume:
-        run_dir = out / "runs" / run_id
-        for name in (jobs.DONE_FILE, jobs.FAILURES_FILE, jobs.WARNINGS_FILE):
-            (run_dir / name).unlink(missing_ok=True)
-    typer.echo(f"ingesting {len(selected)} clips into {out} (run {run_id}, {workers} workers)", err=True)
     try:
-        summary = jobs.run_ingest(out, roots, selected, options, workers=workers, source=source, progress=progress,
-                                  flush_rows=flush_rows,
-                                  config={"command": "ingest hoi4d", "root": str(root)})
+        bank_loc = storage.resolve(out)
+    except ValueError as exc:
+        typer.echo(f"error: --out: {exc}", err=True)
+        raise typer.Exit(2) from None
+    run_loc = bank_loc / "runs" / run_id
+    if not resume:
+        for name in (jobs.DONE_FILE, jobs.FAILURES_FILE, jobs.WARNINGS_FILE):
+            (run_loc / name).delete()
+    if workers is None:
+        workers = 0 if engine == "ray" else os.cpu_count() or 1
+    try:
+        job_engine = jobs.make_engine(workers, engine=engine, address=address, retries=retries)
+    except (ImportError, ConnectionError, ValueError, RuntimeError) as exc:
+        typer.echo(f"error: --engine {engine}: {exc}", err=True)
+        raise typer.Exit(2) from None
+    typer.echo(f"ingesting {len(selected)} clips into {bank_loc} (run {run_id}, {engine} engine, "
+               f"{getattr(job_engine, 'workers', 1)} workers)", err=True)
+    try:
+        summary = jobs.run_ingest(bank_loc, roots, selected, options, engine=job_engine, source=source,
+                                  progress=progress, flush_rows=flush_rows,
+                                  config={"command": "ingest hoi4d", "root": str(root), "engine": engine})
     except ValueError as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from None
     typer.echo(summary.line())
     if summary.clips_failed:
-        typer.echo(f"failures: {out / 'runs' / run_id / jobs.FAILURES_FILE}", err=True)
+        typer.echo(f"failures: {run_loc / jobs.FAILURES_FILE}", err=True)
     if summary.interrupted:
         raise typer.Exit(130)
     if summary.clips_failed:

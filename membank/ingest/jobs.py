@@ -35,10 +35,12 @@ from typing import Protocol, TypeVar
 
 import pyarrow as pa
 
+from membank import storage
 from membank.bank import Bank
 from membank.ingest.contact import MiningOptions, StageError, mine_clip
 from membank.ingest.hoi4d import Hoi4dClip, Hoi4dRoots
 from membank.ingest.hoi4d.paths import ClipId
+from membank.storage import Location
 
 CONFIG_FILE = "config.json"
 DONE_FILE = "done.jsonl"
@@ -304,7 +306,7 @@ def run_ingest(
     return summary
 
 
-def _read_done(path: Path) -> set[str]:
+def _read_done(path: Path | Location) -> set[str]:
     done = set()
     if path.exists():
         for line in path.read_text().splitlines():
@@ -315,19 +317,15 @@ def _read_done(path: Path) -> set[str]:
     return done
 
 
-def _append_jsonl(path: Path, records: list[dict]) -> None:
+# Run files sit in the bank, which may be on any pyarrow filesystem (membank.storage): a Path locally.
+def _append_jsonl(path: Path | Location, records: list[dict]) -> None:
     if not records:
         return
-    with open(path, "a") as fh:
-        fh.write("".join(json.dumps(r) + "\n" for r in records))
-        fh.flush()
-        os.fsync(fh.fileno())
+    storage.resolve(path).append_text("".join(json.dumps(r) + "\n" for r in records))
 
 
-def _write_json(path: Path, obj: dict) -> None:
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(obj, indent=2) + "\n")
-    os.replace(tmp, path)
+def _write_json(path: Path | Location, obj: dict) -> None:
+    storage.resolve(path).write_text(json.dumps(obj, indent=2) + "\n")
 
 
 def _jsonable(obj):
