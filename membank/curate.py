@@ -247,51 +247,82 @@ def find_duplicates(
     """
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
-    from scipy.spatial import cKDTree
 
+    model = _descriptor_name(bank, embedding)
     con = bank.connect()
     try:
-        base = con.sql("select triplet_id, gesture from bank order by triplet_id").to_arrow_table()
+        # Reading the PNG bytes is cheap next to decoding them, which only triplets with a gesture twin need.
+        columns = "triplet_id, gesture" + (", image" if model == IMAGE_DESCRIPTOR else "")
+        base = con.sql(f"select {columns} from bank order by triplet_id").to_arrow_table()
     finally:
         con.close()
     ids = base.column("triplet_id").to_pylist()
     if len(ids) < 2:
-        return [], IMAGE_DESCRIPTOR
-    gest = schema.fixed_array(base, "gesture", (hand.NUM_JOINTS * 3,))
-    # RMS over 21 joints ≤ t  ⇔  L2 of the flat 63-vector ≤ t·√21.
-    pairs = cKDTree(gest).query_pairs(gesture_threshold * np.sqrt(hand.NUM_JOINTS), output_type="ndarray")
-    if len(pairs) == 0:
-        return [], _descriptor_name(bank, embedding)
-    involved = sorted({ids[i] for i in np.unique(pairs)})
-    columns = ("triplet_id", "image", "object_mask", "contact_points", "image_width", "image_height")
-    rows = _rows(bank, involved, columns)
-    model = _descriptor_name(bank, embedding)
-    if model == IMAGE_DESCRIPTOR:
-        desc = {r["triplet_id"]: image_descriptor(r["image"]) for r in rows}
-    else:
-        desc = _embeddings_for(bank, model, involved)
-        lacking = sorted(set(involved) - set(desc))
-        if lacking:
-            raise ValueError(f"embeddings/{model}/ has no vector for {len(lacking)} triplet(s), e.g. {lacking[0]}")
-    keep_pairs = [
-        (i, j) for i, j in pairs if float(desc[ids[i]] @ desc[ids[j]]) >= image_threshold
-    ]
-    if not keep_pairs:
         return [], model
-    ii, jj = np.array(keep_pairs).T
-    graph = coo_matrix((np.ones(len(ii)), (ii, jj)), shape=(len(ids), len(ids)))
+    gest = schema.fixed_array(base, "gesture", (hand.NUM_JOINTS * 3,)).astype(np.float32)
+    # RMS over 21 joints ≤ t  ⇔  squared L2 of the flat 63-vector ≤ t²·21.
+    radius2 = gesture_threshold**2 * hand.NUM_JOINTS
+    close_any = np.zeros(len(ids), bool)
+    for block, d2 in _blocked_sq_distances(gest, gest):
+        close = d2 <= radius2
+        close[np.arange(len(block)), block] = False
+        close_any[block] = close.any(axis=1)
+    involved = np.flatnonzero(close_any)
+    if len(involved) == 0:
+        return [], model
+    inv_ids = [ids[i] for i in involved]
+    if model == IMAGE_DESCRIPTOR:
+        images = base.column("image")
+        desc = np.stack([image_descriptor(images[int(i)].as_py()) for i in involved])
+    else:
+        desc = _embedding_matrix(bank, model, inv_ids)
+    g_inv = gest[involved]
+    edges_i, edges_j = [], []
+    for block, d2 in _blocked_sq_distances(g_inv, g_inv):
+        both = (d2 <= radius2) & (desc[block] @ desc.T >= image_threshold)
+        both &= np.arange(len(inv_ids))[None, :] > block[:, None]  # each pair once, never with itself
+        bi, bj = np.nonzero(both)
+        edges_i.append(block[bi])
+        edges_j.append(bj)
+    ii, jj = np.concatenate(edges_i), np.concatenate(edges_j)
+    if len(ii) == 0:
+        return [], model
+    graph = coo_matrix((np.ones(len(ii)), (ii, jj)), shape=(len(inv_ids), len(inv_ids)))
     _, labels = connected_components(graph, directed=False)
-    by_id = {r["triplet_id"]: r for r in rows}
-    quality = {tid: _quality(r) for tid, r in by_id.items()}
     members: dict[int, list[str]] = {}
     for idx in np.unique(np.concatenate([ii, jj])):
-        members.setdefault(int(labels[idx]), []).append(ids[idx])
+        members.setdefault(int(labels[idx]), []).append(inv_ids[idx])
+    grouped = sorted(t for group in members.values() for t in group)
+    columns = ("triplet_id", "object_mask", "contact_points", "image_width", "image_height")
+    quality = {r["triplet_id"]: _quality(r) for r in _rows(bank, grouped, columns)}
     groups = []
     for group in members.values():
         ranked = sorted(group, key=lambda t: (-quality[t][0], -quality[t][1], t))
         groups.append(DuplicateGroup(ranked[0], ranked[1:], {t: quality[t] for t in ranked}))
     groups.sort(key=lambda g: g.keep)
     return groups, model
+
+
+_BLOCK = 1024
+
+
+def _blocked_sq_distances(a: np.ndarray, b: np.ndarray):
+    """Yield (row indices of ``a``, their squared distances to every row of ``b``), ``_BLOCK`` rows at a time:
+    all pairs in bounded memory."""
+    sq_b = (b**2).sum(axis=1)
+    for start in range(0, len(a), _BLOCK):
+        rows = np.arange(start, min(start + _BLOCK, len(a)))
+        blk = a[rows]
+        yield rows, np.maximum((blk**2).sum(axis=1)[:, None] + sq_b[None, :] - 2.0 * blk @ b.T, 0.0)
+
+
+def _embedding_matrix(bank: Bank, model: str, ids: list[str]) -> np.ndarray:
+    """``(len(ids), D)`` float32 unit vectors of ``embeddings/<model>/``, in ``ids`` order."""
+    vectors = _embeddings_for(bank, model, ids)
+    lacking = [t for t in ids if t not in vectors]
+    if lacking:
+        raise ValueError(f"embeddings/{model}/ has no vector for {len(lacking)} triplet(s), e.g. {lacking[0]}")
+    return np.stack([vectors[t] for t in ids]).astype(np.float32)
 
 
 def _quality(row: dict) -> tuple[int, int]:
