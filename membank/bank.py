@@ -89,7 +89,7 @@ class Bank:
     def create(cls, path: str | os.PathLike, exist_ok: bool = False) -> Bank:
         """Create an empty bank at ``path`` (an empty or missing folder, or a URI); ``exist_ok`` opens an
         existing bank."""
-        root = storage.resolve(path)
+        root = _resolve(path)
         if (root / MANIFEST_FILE).exists():
             if exist_ok:
                 return cls.open(root)
@@ -113,7 +113,7 @@ class Bank:
     @classmethod
     def open(cls, path: str | os.PathLike) -> Bank:
         """Open an existing bank (a folder or a URI), or raise :class:`BankError` naming what is wrong."""
-        root = storage.resolve(path)
+        root = _resolve(path)
         manifest_path = root / MANIFEST_FILE
         if not manifest_path.is_file():
             if not root.is_dir():
@@ -346,6 +346,13 @@ def _duck_type(t: pa.DataType) -> str:
     if pa.types.is_timestamp(t):
         return "TIMESTAMPTZ"
     return "VARCHAR"
+
+
+def _resolve(path: str | os.PathLike | Location) -> Location:
+    try:
+        return storage.resolve(path)
+    except ValueError as exc:
+        raise BankError(str(exc)) from exc
 
 
 def _read_parquet(loc: Location, columns: list[str] | None = None) -> pa.Table:

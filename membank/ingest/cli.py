@@ -153,7 +153,7 @@ def ingest_hoi4d(
         raise typer.Exit(1)
 
 
-def info(bank: Path = typer.Argument(..., help="Bank folder.")) -> None:
+def info(bank: str = typer.Argument(..., help="Bank folder or URI.")) -> None:
     """Summarise a bank: schema version, triplets per source, category, hand and event; ingest runs."""
     from membank.bank import Bank, BankError
 
@@ -187,7 +187,7 @@ def info(bank: Path = typer.Argument(..., help="Bank folder.")) -> None:
 
 
 def sql(
-    bank: Path = typer.Argument(..., help="Bank folder."),
+    bank: str = typer.Argument(..., help="Bank folder or URI."),
     query: str = typer.Argument(..., help="SQL over the views triplets, bank, curation, embeddings_<model>."),
     fmt: str = typer.Option("table", "--format", "-f", help="table | csv | json"),
     max_rows: int = typer.Option(100, "--max-rows", help="Rows shown in table format (csv/json print all)."),

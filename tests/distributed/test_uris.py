@@ -1,0 +1,62 @@
+import json
+
+import pyarrow.fs as pafs
+from distributed_clips import CLIPS, RUN_ID, assert_same_bank, bank_rows
+from typer.testing import CliRunner
+
+from membank.bank import Bank
+from membank.cli import app
+from membank.ingest import jobs
+from membank.storage import Location
+
+
+def test_bank_on_a_non_local_filesystem(reference_bank, tmp_path):
+    # A SubTreeFileSystem is not a LocalFileSystem: the bank takes the object-store code paths
+    # (whole-object writes, no rename, no lock, DuckDB views over pyarrow datasets).
+    rows = Bank.open(reference_bank).read_triplets()
+    where = Location(pafs.SubTreeFileSystem(str(tmp_path), pafs.LocalFileSystem()), "remote-bank")
+    bank = Bank.create(where)
+    assert not bank.location.is_local and isinstance(bank.root, Location)
+    first = bank.append(rows.slice(0, 2), "r1")
+    assert (first.appended, first.skipped) == (2, 0)
+    second = bank.append(rows, "r1")
+    assert (second.appended, second.skipped) == (rows.num_rows - 2, 2)
+
+    again = Bank.open(where)
+    assert again.manifest["counts"] == {"triplets": rows.num_rows, "shards": 2}
+    assert again.read_triplets().sort_by("triplet_id").equals(bank_rows(reference_bank))
+    con = again.connect()
+    assert con.execute("select count(*), count(distinct triplet_id) from triplets").fetchall() == [
+        (rows.num_rows, rows.num_rows)]
+    assert con.execute("select count(*) from bank").fetchall()[0][0] == rows.num_rows
+    on_disk = sorted(p.name for p in (tmp_path / "remote-bank" / "triplets").iterdir())
+    assert on_disk == ["part-r1-00000.parquet", "part-r1-00001.parquet"]  # no temp files left behind
+
+
+def test_cli_ray_engine_with_file_uris(ray_cluster, dataset, reference_bank, tmp_path):
+    bank = tmp_path / "bank"
+    args = ["ingest", "hoi4d", dataset.as_uri(), "--out", bank.as_uri(), "--engine", "ray", "--workers", "2",
+            "--run-id", RUN_ID, "--no-progress"]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 1, result.output  # the bad clip failed; the others landed
+    assert f"{len(CLIPS)} ok, 0 without triplets, 1 failed" in result.output
+    assert_same_bank(bank, reference_bank)
+    summary = json.loads((bank / "runs" / RUN_ID / jobs.SUMMARY_FILE).read_text())
+    assert summary["clips_failed"] == 1
+
+    # The same command resumes: nothing is redone, nothing added. A plain path names the same bank.
+    result = CliRunner().invoke(app, [*args[:4], str(bank), *args[5:]])
+    assert "0 ok, 0 without triplets, 0 failed, 7 skipped" in result.output, result.output
+    assert_same_bank(bank, reference_bank)
+    out = CliRunner().invoke(app, ["sql", bank.as_uri(), "select count(distinct clip) from triplets", "-f", "csv"])
+    assert out.exit_code == 0 and out.output.splitlines()[1] == str(len(CLIPS))
+
+
+def test_cli_engine_option_errors(dataset, tmp_path):
+    runner = CliRunner()
+    bad = runner.invoke(app, ["ingest", "hoi4d", str(dataset), "--out", str(tmp_path / "b"), "--engine", "spark"])
+    assert bad.exit_code == 2 and "--engine must be one of local, ray" in bad.output
+    bad = runner.invoke(app, ["ingest", "hoi4d", str(dataset), "--out", str(tmp_path / "b"), "--address", "auto"])
+    assert bad.exit_code == 2 and "--address needs --engine ray" in bad.output
+    bad = runner.invoke(app, ["ingest", "hoi4d", "nosuch://x", "--out", str(tmp_path / "b")])
+    assert bad.exit_code == 2 and "nosuch://x" in bad.output
