@@ -13,3 +13,6 @@ def register(app: typer.Typer) -> None:
     from pipeline import eval_cli
 
     eval_cli.register(app)
+    from pipeline.robot import cli as robot_cli
+
+    robot_cli.register(app)

@@ -220,7 +220,8 @@ def execute_grasp(
         grip = gripper.close(cfg.force)
         timings["close"] = time.perf_counter() - t
         if not grip.object_detected:
-            return ExecutionResult("no_contact", f"the gripper closed to {grip.width * 1000:.1f} mm on nothing",
+            closed = "" if np.isnan(grip.width) else f" to {grip.width * 1000:.1f} mm"
+            return ExecutionResult("no_contact", f"the gripper closed{closed} and reports no object",
                                    plan, grip.width, False, timings=timings)
         t = time.perf_counter()
         robot.move_linear(plan.T_lift, cfg.lift_speed)

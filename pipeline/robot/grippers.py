@@ -138,7 +138,9 @@ class DigitalIOGripper:
         return math.nan
 
     def object_held(self) -> bool:
-        if self.held_port is None:
+        # Without a sensor, or in a dry run (the sensor cannot see a grasp that was not made), a closed
+        # gripper is taken to hold its object.
+        if self.held_port is None or getattr(self.io, "dry_run", False):
             return self._closed
         return bool(self.io.get_di(*self.held_port))
 
