@@ -54,6 +54,11 @@ def _open(path: Path):
         _fail(str(exc))
 
 
+def _shown(path, bank) -> str:
+    """A log file's path relative to the bank (local banks) or its URI."""
+    return str(path.relative_to(bank.root)) if isinstance(path, Path) and isinstance(bank.root, Path) else str(path)
+
+
 def _fail(message: str) -> None:
     typer.echo(f"error: {message}", err=True)
     raise typer.Exit(code=2)
@@ -188,7 +193,7 @@ def flag_cmd(
         path = curate.flag(bank, chosen, reason, author)
     except ValueError as exc:
         _fail(str(exc))
-    typer.echo(f"flagged {len(chosen)} triplet(s) → {path.relative_to(bank.root)}")
+    typer.echo(f"flagged {len(chosen)} triplet(s) → {_shown(path, bank)}")
 
 
 @curate_app.command("unflag")
@@ -209,7 +214,7 @@ def unflag_cmd(
         path = curate.unflag(bank, chosen, reason, author)
     except ValueError as exc:
         _fail(str(exc))
-    typer.echo(f"unflagged {len(chosen)} triplet(s) → {path.relative_to(bank.root)}")
+    typer.echo(f"unflagged {len(chosen)} triplet(s) → {_shown(path, bank)}")
 
 
 @curate_app.command("relabel")
@@ -232,7 +237,7 @@ def relabel_cmd(
         path = curate.relabel(bank, chosen, field, value, reason, author)
     except ValueError as exc:
         _fail(str(exc))
-    typer.echo(f"relabelled {field} = {value!r} on {len(chosen)} triplet(s) → {path.relative_to(bank.root)}")
+    typer.echo(f"relabelled {field} = {value!r} on {len(chosen)} triplet(s) → {_shown(path, bank)}")
 
 
 @curate_app.command("dedupe")
@@ -266,7 +271,7 @@ def dedupe_cmd(
         typer.echo(f"keep {g.keep}  drop {' '.join(g.drop)}")
     n = sum(len(g.drop) for g in groups)
     verb = "would flag" if dry_run else "flagged"
-    where = f" → {path.relative_to(bank.root)}" if path is not None else ""
+    where = f" → {_shown(path, bank)}" if path is not None else ""
     typer.echo(f"{len(groups)} duplicate group(s), {verb} {n} triplet(s) (image descriptor: {model}){where}")
 
 
@@ -292,7 +297,7 @@ def split_cmd(
     for name in names.split(","):
         typer.echo(f"{name}: {sum(1 for s in assignment.values() if s == name)}")
     if path is not None:
-        typer.echo(f"recorded → {path.relative_to(bank.root)}")
+        typer.echo(f"recorded → {_shown(path, bank)}")
 
 
 @curate_app.command("stats")
@@ -338,7 +343,7 @@ def stats_cmd(
         path = curate.record(
             bank, [curate.Decision(t, "flag", r) for t, r in decisions.items()], "outliers", author, check_ids=False
         )
-        typer.echo(f"flagged {len(decisions)} outlier(s) → {path.relative_to(bank.root)}")
+        typer.echo(f"flagged {len(decisions)} outlier(s) → {_shown(path, bank)}")
 
 
 @curate_app.command("log")

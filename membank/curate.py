@@ -28,6 +28,7 @@ import pyarrow.parquet as pq
 
 from membank import hand, schema
 from membank.bank import CURATION_DIR, CURATION_SCHEMA, Bank
+from membank.storage import Location
 
 # One file per command; the UTC stamp first so a directory listing reads as the history.
 CURATION_FILE = "{stamp}_{command}_{uid}.parquet"
@@ -68,8 +69,9 @@ def default_author() -> str:
         return "unknown"
 
 
-def curation_dir(bank: Bank) -> Path:
-    return bank.root / CURATION_DIR
+def curation_dir(bank: Bank) -> Location:
+    """``BANK/curation/`` (local folder or any pyarrow filesystem)."""
+    return bank.location / CURATION_DIR
 
 
 def existing_ids(bank: Bank, ids: Iterable[str], view: str = "triplets") -> set[str]:
@@ -93,8 +95,9 @@ def record(
     author: str | None = None,
     time: datetime | None = None,
     check_ids: bool = True,
-) -> Path | None:
-    """Append ``decisions`` to the log as one new file; returns its path (``None`` when there is nothing).
+) -> Path | Location | None:
+    """Append ``decisions`` to the log as one new file; returns where (a ``Path`` for local banks; ``None``
+    when there is nothing to record).
 
     Unknown triplet ids are an error naming them, and then nothing is written.
     """
@@ -120,14 +123,18 @@ def record(
         },
         schema=CURATION_SCHEMA,
     )
-    folder = curation_dir(bank)
-    folder.mkdir(parents=True, exist_ok=True)
     safe_command = re.sub(r"[^A-Za-z0-9-]+", "-", command).strip("-") or "curate"
     stamp = when.strftime("%Y%m%dT%H%M%S%fZ")
     name = CURATION_FILE.format(stamp=stamp, command=safe_command, uid=uuid.uuid4().hex[:12])
-    final = folder / name
-    # The temp name does not end in .parquet, so no reader's glob ever sees a half-written file.
-    tmp = folder / f".{name}.{os.getpid()}.tmp"
+    target = curation_dir(bank) / name
+    if not target.is_local:
+        # Object stores: one PUT is atomic by itself; nothing is visible until it completes.
+        target.write_atomic(lambda out: pq.write_table(table, out))
+        return target
+    final = target.local_path()
+    final.parent.mkdir(parents=True, exist_ok=True)
+    # The temp name does not end in .parquet: DuckDB's glob (the curation view) matches hidden files too.
+    tmp = final.with_name(f".{name}.{os.getpid()}.tmp")
     try:
         pq.write_table(table, tmp)
         with open(tmp, "rb") as fh:
@@ -158,10 +165,10 @@ def relabel(
 
 def read_log(bank: Bank, triplet_id: str | None = None) -> pa.Table:
     """The whole curation log (or one triplet's history), oldest first."""
-    files = sorted(curation_dir(bank).glob("*.parquet"))
+    files = curation_dir(bank).glob("*.parquet")
     if not files:
         return CURATION_SCHEMA.empty_table()
-    table = pa.concat_tables([pq.read_table(f, schema=CURATION_SCHEMA) for f in files])
+    table = pa.concat_tables([pq.read_table(f.path, filesystem=f.fs, schema=CURATION_SCHEMA) for f in files])
     if triplet_id is not None:
         table = table.filter(pc.equal(table.column("triplet_id"), triplet_id))
     return table.sort_by([("time", "ascending")])

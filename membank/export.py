@@ -216,7 +216,7 @@ def export_parquet(bank: Bank, out: str | os.PathLike, where: str | None = None)
     rows = table.drop_columns(["split"]) if "split" in table.column_names else table
     run_id = "export-" + dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%S%f")
     new.append(rows, run_id)
-    new.record_run(run_id, exported_from=str(bank.root.resolve()), where=where)
+    new.record_run(run_id, exported_from=str(bank.root), where=where)
     ids = rows.column("triplet_id").to_pylist()
     carried = [curate.Decision(t, "relabel", f"carried over from {bank.root}", curate.SPLIT_FIELD, s)
                for t, s in zip(ids, splits, strict=False) if s is not None]

@@ -207,3 +207,22 @@ def test_outliers_find_each_planted_problem(tmp_path, rng):
     counts = curate.stats(bank)
     assert dict(counts["bank"])["triplets"] == 8
     assert dict(counts["hand_side"]) == {"right": 8}
+
+
+def test_curation_on_a_non_local_filesystem(tmp_path, rng):
+    """A bank behind a pyarrow filesystem that is not the local one (as on an object store): the log is
+    written with one whole-object write and read back through the same filesystem."""
+    import pyarrow.fs as pafs
+
+    from membank import schema as sch
+    from membank.storage import Location
+
+    fs = pafs.SubTreeFileSystem(str(tmp_path), pafs.LocalFileSystem())
+    bank = Bank.create(Location(fs, "bank"))
+    rows = [make_row(rng, i) for i in range(4)]
+    bank.append(sch.rows_to_table(rows), run_id="t")
+    ids = [r["triplet_id"] for r in rows]
+    where = curate.flag(bank, ids[:1], reason="remote")
+    assert isinstance(where, Location) and (tmp_path / "bank" / "curation" / where.name).is_file()
+    assert _bank_ids(bank) == set(ids[1:])
+    assert curate.read_log(bank).column("reason").to_pylist() == ["remote"]
