@@ -290,7 +290,7 @@ def contact_points(hand_mask: np.ndarray, component: np.ndarray, kps2d: np.ndarr
 
     kernel = np.ones((opt.dilation, opt.dilation), np.uint8)
     h, w = component.shape
-    dist, _ = _nearest_pixels(component)
+    obj_px = _mask_pixels(component)
     # A fingertip keypoint is the finger's centre: it touches when the object is within a finger radius.
     # It is kept where it is (usually over the object it hides); the source frame snaps it onto the object.
     palm_px = float(np.linalg.norm(kps2d[hand.INDEX_MCP] - kps2d[hand.WRIST]))
@@ -299,7 +299,7 @@ def contact_points(hand_mask: np.ndarray, component: np.ndarray, kps2d: np.ndarr
     for j in hand.FINGERTIPS:
         u, v = kps2d[j]
         iu, iv = int(round(u)), int(round(v))
-        if 0 <= iu < w and 0 <= iv < h and dist[iv, iu] <= reach:
+        if 0 <= iu < w and 0 <= iv < h and _nearest(obj_px, (u, v))[1] <= reach:
             p = np.array([u, v], float)
             if all(np.hypot(*(p - q)) > 2.0 for q in picked):
                 picked.append(p)
@@ -337,35 +337,31 @@ def _farthest_points(pool: np.ndarray, seeds: list[np.ndarray], k: int) -> list[
     return out
 
 
-def _nearest_pixels(mask: np.ndarray):
-    import cv2
-
-    inv = (~mask).view(np.uint8)
-    dist, labels = cv2.distanceTransformWithLabels(inv, cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL)
+def _mask_pixels(mask: np.ndarray) -> np.ndarray:
+    """``(n, 2)`` float (u, v) of the mask's pixels."""
     vs, us = np.nonzero(mask)
-    # labels index the zero pixels of `inv` (mask pixels) in raster order, starting at 1
-    lut_u = np.concatenate([[0], us])
-    lut_v = np.concatenate([[0], vs])
+    return np.stack([us, vs], axis=1).astype(float)
 
-    def nearest(u: int, v: int) -> tuple[int, int]:
-        lab = labels[v, u]
-        return int(lut_u[lab]), int(lut_v[lab])
 
-    return dist, nearest
+def _nearest(pixels: np.ndarray, point) -> tuple[np.ndarray, float]:
+    """The pixel of ``pixels`` ``(n, 2)`` nearest ``point`` and its distance (a few points: brute force beats a
+    full-frame distance transform)."""
+    d2 = ((pixels - np.asarray(point, float)) ** 2).sum(axis=1)
+    i = int(np.argmin(d2))
+    return pixels[i], float(np.sqrt(d2[i]))
 
 
 def snap_to_mask(uv: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """Move each point ``(k, 2)`` that is not on ``mask`` to its nearest mask pixel."""
     if not mask.any():
         raise ValueError("cannot snap contact points: the object mask is empty")
-    _, nearest = _nearest_pixels(mask)
+    pixels = _mask_pixels(mask)
     h, w = mask.shape
     out = np.array(uv, float).reshape(-1, 2).copy()
     for i, (u, v) in enumerate(out):
-        iu, iv = int(np.clip(round(u), 0, w - 1)), int(np.clip(round(v), 0, h - 1))
-        inside = 0 <= round(u) < w and 0 <= round(v) < h and mask[iv, iu]
-        if not inside:
-            out[i] = nearest(iu, iv)
+        iu, iv = int(round(u)), int(round(v))
+        if not (0 <= iu < w and 0 <= iv < h and mask[iv, iu]):
+            out[i] = _nearest(pixels, (u, v))[0]
     return out
 
 

@@ -155,7 +155,7 @@ class Hoi4dClip:
             bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
         if bgr is None:
             raise ClipError(f"{path}: not a readable PNG")
-        idx = palette.index_map(bgr[..., ::-1])
+        idx = palette.index_map(bgr, bgr=True)
         if self.shift_raw_masks and self.mask_dir.name == "mask":
             idx = self._shift_raw(idx)
         if len(self._masks) > 64:

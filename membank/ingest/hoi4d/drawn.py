@@ -12,7 +12,8 @@ depth lies on the object surface in front of them: the case :mod:`membank.ingest
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -29,9 +30,9 @@ OBJECT_DEPTH = 0.6  # m, front face of the box
 class DrawnClip:
     """Arrays ready for :func:`membank.ingest.hoi4d.writer.write_clip` plus the truth."""
 
-    frames: np.ndarray  # (T, H, W, 3) uint8
-    depth: np.ndarray  # (T, H, W) float32 m
-    masks: np.ndarray  # (T, H, W) uint8 palette indices
+    frames: Any  # (T, H, W, 3) uint8 (or a lazy sequence of frames)
+    depth: Any  # (T, H, W) float32 m
+    masks: Any  # (T, H, W) uint8 palette indices
     hands: dict  # side -> {frame: pickle dict}
     events: list[Event]
     intrinsics: Intrinsics
@@ -41,7 +42,6 @@ class DrawnClip:
     contact_world: np.ndarray  # (5, 3) fingertips at contact (thumb … pinky), world frame
     side: str = "right"
     object_box_world: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)  # x0, y0, x1, y1 at OBJECT_DEPTH
-    extra: dict = field(default_factory=dict)
 
     def contact_pixels(self, frame: int) -> np.ndarray:
         """``(5, 2)`` px where the contact points appear in ``frame`` (static object, moving camera)."""
@@ -82,95 +82,133 @@ def draw_clip(
     camera_shift: float = 0.0,
     seed: int = 0,
     pickle_frames: set[int] | None = None,
+    lazy: bool = False,
+    events: list[Event] | None = None,
 ) -> DrawnClip:
     """Draw a clip.
 
     Args:
         camera_shift: metres the camera moves along +x over the clip (0 = static camera).
-        pickle_frames: frames that get a hand pickle (default: every frame the hand is visible).
+        pickle_frames: frames that get a hand pickle (default: every frame the whole hand is in view).
+        lazy: ``frames``/``depth``/``masks`` are sequences that render each frame when indexed (for big
+            clips: the writer then holds one frame at a time); otherwise arrays.
+        events: default Reachout → Grasp (from 2 frames before contact) → Pickup.
     """
-    import cv2
-
-    rng = np.random.default_rng(seed)
-    scale = width / 160.0
-    K = Intrinsics(150.0 * scale, 150.0 * scale, width / 2 - 0.5, height / 2 - 0.5, width, height)
-    box = (0.0, -0.06, 0.12, 0.08)  # world x0, y0, x1, y1 of the box front face at OBJECT_DEPTH
-    poses = np.tile(np.eye(4), (num_frames, 1, 1))
-    poses[:, 0, 3] = np.linspace(0.0, camera_shift, num_frames)
-
-    template = _hand_template(side)
-    # At contact the pinch point sits on the box's left face (x = box x0), mid height, on the front plane.
-    pinch_local = np.array([0.11, 0.0, 0.0])
-    contact_offset = np.array([box[0], 0.01, OBJECT_DEPTH]) - pinch_local
-    start_offset = contact_offset + np.array([-0.8, 0.05, -0.05])
-    joints_world = np.empty((num_frames, 21, 3))
-    for t in range(num_frames):
-        a = min(t / contact_frame, 1.0)
-        joints_world[t] = template + (1 - a) * start_offset + a * contact_offset
-    # Thumb and index tips touch the left face; the other tips wrap behind the box: all five are contacts.
-    contact_world = joints_world[contact_frame, list(hand.FINGERTIPS)].copy()
-
-    frames = np.empty((num_frames, height, width, 3), np.uint8)
-    depth = np.empty((num_frames, height, width), np.float32)
-    masks = np.zeros((num_frames, height, width), np.uint8)
-    joints_cam = np.empty_like(joints_world)
+    scene = _Scene(width, height, num_frames, contact_frame, side, camera_shift, seed)
+    rng = np.random.default_rng(seed + 1)
     hands: dict[int, dict] = {}
-    hand_index = 2 if side == "right" else 3  # C20's left-hand index; the clip must use C20 for left hands
-    texture = rng.integers(0, 40, (height, width, 1), dtype=np.uint8)
     for t in range(num_frames):
-        w2c = np.linalg.inv(poses[t])
-        img = np.empty((height, width, 3), np.uint8)
-        img[:] = (90, 110, 90)
-        img += texture
-        d = np.full((height, width), BACKGROUND_DEPTH, np.float32)
-        m = np.zeros((height, width), np.uint8)
-        corners = np.array([[box[0], box[1], OBJECT_DEPTH], [box[2], box[3], OBJECT_DEPTH]])
-        corners = corners @ w2c[:3, :3].T + w2c[:3, 3]
-        (x0, y0), (x1, y1) = K.project(corners)
-        xa, ya, xb, yb = round(x0), round(y0), round(x1), round(y1)
-        img[max(ya, 0) : max(yb, 0), max(xa, 0) : max(xb, 0)] = (200, 40, 40)
-        d[max(ya, 0) : max(yb, 0), max(xa, 0) : max(xb, 0)] = OBJECT_DEPTH
-        m[max(ya, 0) : max(yb, 0), max(xa, 0) : max(xb, 0)] = 1
-
-        jc = joints_world[t] @ w2c[:3, :3].T + w2c[:3, 3]
-        joints_cam[t] = jc
-        uv = K.project(jc)
-        radius = max(1, round(3 * scale))
-        hand_layer = np.zeros((height, width), np.uint8)
-        hand_depth = np.zeros((height, width), np.float32)
-        for parent, child in hand.BONES:
-            layer = np.zeros((height, width), np.uint8)
-            p0, p1 = uv[parent], uv[child]
-            cv2.line(layer, (round(p0[0]), round(p0[1])), (round(p1[0]), round(p1[1])), 1, 2 * radius)
-            z = 0.5 * (jc[parent, 2] + jc[child, 2]) - SKIN_OFFSET
-            sel = layer.astype(bool)
-            # a bone behind the object surface is hidden where the object is
-            visible = sel & ~((m == 1) & (z > d))
-            hand_layer[visible] = 1
-            hand_depth[visible] = np.where(hand_depth[visible] > 0, np.minimum(hand_depth[visible], z), z)
-        palm = uv[[hand.WRIST, hand.INDEX_MCP, hand.MIDDLE_MCP, hand.RING_MCP, hand.PINKY_MCP]]
-        palm_layer = np.zeros((height, width), np.uint8)
-        cv2.fillPoly(palm_layer, [np.round(palm).astype(np.int32)], 1)
-        palm_sel = palm_layer.astype(bool) & (hand_layer == 0)
-        hand_layer[palm_sel] = 1
-        hand_depth[palm_sel] = float(jc[[0, 5, 9, 13, 17], 2].mean()) - SKIN_OFFSET
-        hs = hand_layer.astype(bool)
-        img[hs] = (225, 180, 150)
-        d[hs] = hand_depth[hs]
-        m[hs] = hand_index
-        frames[t], depth[t], masks[t] = img, d, m
-        visible_joints = ((uv >= 0) & (uv < (width, height))).all()
-        if (pickle_frames is None and visible_joints) or (pickle_frames is not None and t in pickle_frames):
+        uv = scene.K.project(scene.joints_cam[t])
+        in_view = ((uv >= 0) & (uv < (width, height))).all()
+        if (pickle_frames is None and in_view) or (pickle_frames is not None and t in pickle_frames):
             hands[t] = {
                 "poseCoeff": rng.normal(0, 0.2, 48).astype(np.float32),
                 "beta": np.zeros(10, np.float32),
-                "trans": jc[hand.WRIST].astype(np.float32),
+                "trans": scene.joints_cam[t, hand.WRIST].astype(np.float32),
                 "kps2D": uv.astype(np.float32),
             }
-    events = [
-        Event("Reachout", 0, contact_frame - 2),
-        Event("Grasp", contact_frame - 2, contact_frame + 6),
-        Event("Pickup", contact_frame + 6, num_frames),
-    ]
-    return DrawnClip(frames, depth, masks, {side: hands}, events, K, poses, joints_cam, contact_frame,
-                     contact_world, side, box)
+    if events is None:
+        events = [
+            Event("Reachout", 0, contact_frame - 2),
+            Event("Grasp", contact_frame - 2, contact_frame + 6),
+            Event("Pickup", contact_frame + 6, num_frames),
+        ]
+    if lazy:
+        frames, depth, masks = (_LazyChannel(scene, i) for i in range(3))
+    else:
+        rendered = [scene.render(t) for t in range(num_frames)]
+        frames, depth, masks = (np.stack([r[i] for r in rendered]) for i in range(3))
+    contact_world = scene.joints_world[contact_frame, list(hand.FINGERTIPS)].copy()
+    return DrawnClip(frames, depth, masks, {side: hands}, events, scene.K, scene.poses, scene.joints_cam,
+                     contact_frame, contact_world, side, scene.box)
+
+
+class _Scene:
+    """The static world, the camera path and the hand path; :meth:`render` draws one frame."""
+
+    def __init__(self, width, height, num_frames, contact_frame, side, camera_shift, seed):
+        self.width, self.height, self.side = width, height, side
+        self.scale = width / 160.0
+        self.K = Intrinsics(150.0 * self.scale, 150.0 * self.scale, width / 2 - 0.5, height / 2 - 0.5, width, height)
+        self.box = (0.0, -0.06, 0.12, 0.08)  # world x0, y0, x1, y1 of the box front face at OBJECT_DEPTH
+        self.poses = np.tile(np.eye(4), (num_frames, 1, 1))
+        self.poses[:, 0, 3] = np.linspace(0.0, camera_shift, num_frames)
+        template = _hand_template(side)
+        # At contact the pinch point sits on the box's left face (x = box x0), mid height, on the front plane;
+        # thumb and index tips touch that face, the other tips wrap behind the box: all five are contacts.
+        pinch_local = np.array([0.11, 0.0, 0.0])
+        contact_offset = np.array([self.box[0], 0.01, OBJECT_DEPTH]) - pinch_local
+        start_offset = contact_offset + np.array([-0.8, 0.05, -0.05])
+        a = np.minimum(np.arange(num_frames) / contact_frame, 1.0)[:, None, None]
+        self.joints_world = template + (1 - a) * start_offset + a * contact_offset
+        w2c = np.linalg.inv(self.poses)
+        self.joints_cam = np.einsum("tij,tkj->tki", w2c[:, :3, :3], self.joints_world) + w2c[:, None, :3, 3]
+        self.hand_index = 2 if side == "right" else 3  # C20's left-hand index: left-hand clips must be C20
+        self.texture = np.random.default_rng(seed).integers(0, 40, (height, width, 1), dtype=np.uint8)
+        self.cache: dict[int, tuple] = {}  # the last rendered frame, for the lazy channels
+
+    def render(self, t: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(H, W, 3)`` uint8 RGB, ``(H, W)`` float32 depth m, ``(H, W)`` uint8 palette mask of frame ``t``."""
+        import cv2
+
+        h, w = self.height, self.width
+        w2c = np.linalg.inv(self.poses[t])
+        img = np.empty((h, w, 3), np.uint8)
+        img[:] = (90, 110, 90)
+        img += self.texture
+        d = np.full((h, w), BACKGROUND_DEPTH, np.float32)
+        m = np.zeros((h, w), np.uint8)
+        box = self.box
+        corners = np.array([[box[0], box[1], OBJECT_DEPTH], [box[2], box[3], OBJECT_DEPTH]])
+        (x0, y0), (x1, y1) = self.K.project(corners @ w2c[:3, :3].T + w2c[:3, 3])
+        obj = (slice(max(round(y0), 0), max(round(y1), 0)), slice(max(round(x0), 0), max(round(x1), 0)))
+        img[obj], d[obj], m[obj] = (200, 40, 40), OBJECT_DEPTH, 1
+
+        jc = self.joints_cam[t]
+        uv = self.K.project(jc)
+        radius = max(1, round(3 * self.scale))
+        hand_depth = np.zeros((h, w), np.float32)  # 0 = no hand
+        for parent, child in hand.BONES:
+            p0, p1 = uv[parent], uv[child]
+            xa = int(max(min(p0[0], p1[0]) - radius - 1, 0))
+            ya = int(max(min(p0[1], p1[1]) - radius - 1, 0))
+            xb = int(min(max(p0[0], p1[0]) + radius + 2, w))
+            yb = int(min(max(p0[1], p1[1]) + radius + 2, h))
+            if xb <= xa or yb <= ya:
+                continue
+            layer = np.zeros((yb - ya, xb - xa), np.uint8)
+            cv2.line(layer, (round(p0[0]) - xa, round(p0[1]) - ya), (round(p1[0]) - xa, round(p1[1]) - ya), 1,
+                     2 * radius)
+            z = 0.5 * (jc[parent, 2] + jc[child, 2]) - SKIN_OFFSET
+            roi = (slice(ya, yb), slice(xa, xb))
+            # a bone behind the object surface is hidden where the object is
+            visible = layer.astype(bool) & ~((m[roi] == 1) & (z > d[roi]))
+            hd = hand_depth[roi]
+            hd[visible] = np.where(hd[visible] > 0, np.minimum(hd[visible], z), z)
+        palm = uv[[hand.WRIST, hand.INDEX_MCP, hand.MIDDLE_MCP, hand.RING_MCP, hand.PINKY_MCP]]
+        palm_layer = np.zeros((h, w), np.uint8)
+        cv2.fillPoly(palm_layer, [np.round(palm).astype(np.int32)], 1)
+        palm_sel = palm_layer.astype(bool) & (hand_depth == 0)
+        hand_depth[palm_sel] = float(jc[[0, 5, 9, 13, 17], 2].mean()) - SKIN_OFFSET
+        hs = hand_depth > 0
+        img[hs] = (225, 180, 150)
+        d[hs] = hand_depth[hs]
+        m[hs] = self.hand_index
+        return img, d, m
+
+
+class _LazyChannel:
+    """Sequence view of one channel (0 RGB, 1 depth, 2 mask) of a scene; renders on indexing, caches one frame."""
+
+    def __init__(self, scene: _Scene, channel: int) -> None:
+        self.scene, self.channel = scene, channel
+
+    def __len__(self) -> int:
+        return len(self.scene.poses)
+
+    def __getitem__(self, t: int) -> np.ndarray:
+        cache = self.scene.cache
+        if t not in cache:
+            cache.clear()
+            cache[t] = self.scene.render(t)
+        return cache[t][self.channel]

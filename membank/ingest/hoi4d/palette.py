@@ -29,16 +29,33 @@ def colorize(indices: np.ndarray) -> np.ndarray:
     return voc_colormap()[np.asarray(indices, dtype=np.uint8)]
 
 
-def index_map(rgb: np.ndarray) -> np.ndarray:
-    """``(H, W, 3)`` uint8 RGB palette image → ``(H, W)`` uint8 indices; colours off the palette become 0."""
-    rgb = np.asarray(rgb)
-    if rgb.ndim != 3 or rgb.shape[2] != 3:
-        raise ValueError(f"a 2Dseg mask must be (H, W, 3) RGB, got {rgb.shape}")
-    code = (rgb[..., 0].astype(np.int32) << 16) | (rgb[..., 1].astype(np.int32) << 8) | rgb[..., 2]
-    cmap = voc_colormap()[:NUM_COLORS].astype(np.int32)
-    palette_codes = (cmap[:, 0] << 16) | (cmap[:, 1] << 8) | cmap[:, 2]
-    order = np.argsort(palette_codes)
-    sorted_codes = palette_codes[order]
-    pos = np.clip(np.searchsorted(sorted_codes, code), 0, NUM_COLORS - 1)
-    hit = sorted_codes[pos] == code
-    return np.where(hit, order[pos], 0).astype(np.uint8)
+@functools.cache
+def _channel_lut() -> np.ndarray:
+    """``(1, 256, 3)`` uint8 per-channel table (R, G, B): a value's bits of the palette index, or 64 = off palette.
+
+    The VOC colormap puts index bit 3k (+1, +2) in bit 7 − k of R (G, B); indices < 16 use only bits 7 and 6,
+    so any other set bit means the colour is not a palette colour.
+    """
+    lut = np.zeros((1, 256, 3), np.uint8)
+    for ch in range(3):
+        for v in range(256):
+            lut[0, v, ch] = _OFF if v & 0x3F else (((v >> 7) & 1) << ch) | (((v >> 6) & 1) << (ch + 3))
+    return lut
+
+
+_OFF = 64
+
+
+def index_map(rgb: np.ndarray, bgr: bool = False) -> np.ndarray:
+    """``(H, W, 3)`` uint8 RGB (or ``bgr=True``: as cv2 reads it) palette image → ``(H, W)`` uint8 indices;
+    colours off the palette become 0."""
+    import cv2
+
+    img = np.ascontiguousarray(rgb)
+    if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
+        raise ValueError(f"a 2Dseg mask must be (H, W, 3) uint8 RGB, got {img.shape} {img.dtype}")
+    lut = _channel_lut()
+    bits = cv2.LUT(img, lut[:, :, ::-1].copy() if bgr else lut)
+    idx = bits[..., 0] | bits[..., 1] | bits[..., 2]
+    idx[idx >= NUM_COLORS] = 0
+    return idx

@@ -12,6 +12,8 @@ Signature::
         frames: (T, H, W, 3) uint8 RGB,
         depth: (T, H, W) float32 metres (0 = no reading),
         masks: (T, H, W) uint8 palette indices (0 background, 1 object, 2 right hand, … per category),
+                                              # frames/depth/masks may also be sequences (len + [t]) of per-frame
+                                              # arrays, e.g. rendered on demand: one pass, one frame in memory
         hands: {'right' | 'left': {frame: hand}},   # hand = dict with 'kps2D' (21, 2) px, 'poseCoeff' (48,),
                                                     # 'beta' (10,), 'trans' (3,) m — pickled as given —
                                                     # or raw bytes written verbatim (malformed-file fixtures)
@@ -43,6 +45,7 @@ reproduces the real files whose 20 s videos carry a 10 s clock); the reader maps
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import pickle
@@ -106,9 +109,9 @@ class WrittenClip:
 def write_clip(
     root: str | os.PathLike,
     clip: str | paths.ClipId,
-    frames: np.ndarray,
-    depth: np.ndarray,
-    masks: np.ndarray,
+    frames: np.ndarray | Sequence[np.ndarray],
+    depth: np.ndarray | Sequence[np.ndarray],
+    masks: np.ndarray | Sequence[np.ndarray],
     hands: Mapping[str, Mapping[int, Mapping | bytes]],
     events: Sequence[Event],
     intrinsics: Intrinsics,
@@ -119,26 +122,13 @@ def write_clip(
     """Write one clip (see the module docstring for the arguments and the files)."""
     opt = options or WriterOptions()
     cid = clip if isinstance(clip, paths.ClipId) else paths.ClipId.parse(clip)
-    frames, depth, masks = _check_arrays(frames, depth, masks, intrinsics)
-    n = len(frames)
+    n, (h, w) = _check_arrays(frames, depth, masks, intrinsics)
     root = Path(root)
     split = opt.layout == "split"
     rgb_dir = (root / paths.RGB_ARCHIVE if split else root) / cid.path
     depth_dir = (root / paths.DEPTH_ARCHIVE if split else root) / cid.path
     ann_dir = (root / paths.ANNOTATION_ARCHIVE if split else root) / cid.path
-
-    if opt.rgb_format == "mp4":
-        _write_rgb_video(rgb_dir / paths.RGB_VIDEO, frames, opt)
-    else:
-        _write_frames(rgb_dir, paths.RGB_FRAME, (f[..., ::-1] for f in frames))
-    depth_mm = depth_to_millimetres(depth)
-    if opt.depth_format == "avi":
-        _write_depth_video(depth_dir / paths.DEPTH_VIDEO, depth_mm, opt)
-    else:
-        _write_frames(depth_dir, paths.DEPTH_FRAME, depth_mm)
-
-    mask_dir = ann_dir / "2Dseg" / opt.mask_folder
-    _write_frames(mask_dir, paths.MASK_FRAME, (colorize(m)[..., ::-1] for m in masks))
+    _write_pixels(rgb_dir, depth_dir, ann_dir / "2Dseg" / opt.mask_folder, frames, depth, masks, (h, w), opt)
 
     if opt.write_output_log:
         poses = np.broadcast_to(np.eye(4), (n, 4, 4)) if camera_poses is None else np.asarray(camera_poses, float)
@@ -208,67 +198,100 @@ def write_release_list(path: str | os.PathLike, clips: Iterable[str | paths.Clip
     return p
 
 
-def _check_arrays(frames, depth, masks, intrinsics: Intrinsics) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    frames = np.asarray(frames)
-    depth = np.asarray(depth, dtype=np.float32)
-    masks = np.asarray(masks)
-    if frames.ndim != 4 or frames.shape[3] != 3 or frames.dtype != np.uint8:
-        raise ValueError(f"frames must be (T, H, W, 3) uint8, got {frames.shape} {frames.dtype}")
-    t, h, w = frames.shape[:3]
-    if depth.shape != (t, h, w):
-        raise ValueError(f"depth must be {(t, h, w)} like the frames, got {depth.shape}")
-    if masks.shape != (t, h, w) or masks.dtype != np.uint8:
-        raise ValueError(f"masks must be {(t, h, w)} uint8 palette indices, got {masks.shape} {masks.dtype}")
+def _check_arrays(frames, depth, masks, intrinsics: Intrinsics) -> tuple[int, tuple[int, int]]:
+    """Frame count and (H, W); arrays or sequences of per-frame arrays (checked frame by frame when written)."""
+    n = len(frames)
+    if n == 0:
+        raise ValueError("a clip needs at least one frame")
+    if len(depth) != n or len(masks) != n:
+        raise ValueError(f"frames, depth and masks must have the same length, got {n}, {len(depth)}, {len(masks)}")
+    first = np.asarray(frames[0])
+    if first.ndim != 3 or first.shape[2] != 3 or first.dtype != np.uint8:
+        raise ValueError(f"frames must be (T, H, W, 3) uint8, got frames of {first.shape} {first.dtype}")
+    h, w = first.shape[:2]
     if (intrinsics.width, intrinsics.height) != (w, h):
         raise ValueError(f"intrinsics are for {intrinsics.size}, frames are {w}x{h}")
     if w % 2 or h % 2:
         raise ValueError(f"H.264 yuv420p needs even frame sizes, got {w}x{h}")
-    return frames, depth, masks
+    return n, (h, w)
 
 
-def _write_rgb_video(path: Path, frames: np.ndarray, opt: WriterOptions) -> None:
-    import av
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with av.open(str(path), "w") as container:
-        stream = container.add_stream("libx264", rate=Fraction(opt.fps))
-        stream.width, stream.height = frames.shape[2], frames.shape[1]
-        stream.pix_fmt = "yuv420p"
-        stream.options = {"crf": str(opt.crf), "preset": "veryfast", "g": "30"}
-        for f in frames:
-            for packet in stream.encode(av.VideoFrame.from_ndarray(np.ascontiguousarray(f), format="rgb24")):
-                container.mux(packet)
-        for packet in stream.encode():
-            container.mux(packet)
-
-
-def _write_depth_video(path: Path, depth_mm: np.ndarray, opt: WriterOptions) -> None:
-    import av
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with av.open(str(path), "w") as container:
-        stream = container.add_stream("ffv1", rate=Fraction(opt.fps))
-        stream.width, stream.height = depth_mm.shape[2], depth_mm.shape[1]
-        stream.pix_fmt = opt.depth_pix_fmt
-        stream.options = {"g": "1"}  # every frame a keyframe: exact seeks
-        for d in depth_mm:
-            arr = d if opt.depth_pix_fmt == "gray16le" else np.clip(d // 16, 0, 255).astype(np.uint8)
-            frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(arr), format=opt.depth_pix_fmt)
-            for packet in stream.encode(frame):
-                container.mux(packet)
-        for packet in stream.encode():
-            container.mux(packet)
-
-
-def _write_frames(base: Path, template: str, images: Iterable[np.ndarray]) -> None:
-    """Write ``base / template.format(frame=i)`` for each image (BGR or single-channel, as cv2 wants)."""
+def _write_pixels(rgb_dir: Path, depth_dir: Path, mask_dir: Path, frames, depth, masks, size, opt) -> None:
+    """One pass over the frames: RGB video (or jpgs), depth video (or pngs), palette mask PNGs."""
     import cv2
 
-    for i, img in enumerate(images):
-        target = base / template.format(frame=i)
-        target.parent.mkdir(parents=True, exist_ok=True)
-        if not cv2.imwrite(str(target), np.ascontiguousarray(img)):
-            raise OSError(f"could not write {target}")
+    h, w = size
+    with contextlib.ExitStack() as stack:
+        rgb_sink = depth_sink = None
+        if opt.rgb_format == "mp4":
+            rgb_sink = stack.enter_context(_VideoSink(rgb_dir / paths.RGB_VIDEO, "libx264", "yuv420p", w, h, opt.fps,
+                                                      {"crf": str(opt.crf), "preset": "veryfast", "g": "30"}))
+        if opt.depth_format == "avi":
+            # every frame a keyframe: exact, cheap seeks
+            depth_sink = stack.enter_context(_VideoSink(depth_dir / paths.DEPTH_VIDEO, "ffv1", opt.depth_pix_fmt, w,
+                                                        h, opt.fps, {"g": "1"}))
+        for t in range(len(frames)):
+            f, d, m = np.asarray(frames[t]), np.asarray(depth[t], dtype=np.float32), np.asarray(masks[t])
+            if f.shape != (h, w, 3) or f.dtype != np.uint8:
+                raise ValueError(f"frame {t} is {f.shape} {f.dtype}, expected {(h, w, 3)} uint8")
+            if d.shape != (h, w):
+                raise ValueError(f"depth {t} is {d.shape}, expected {(h, w)} metres")
+            if m.shape != (h, w) or m.dtype != np.uint8:
+                raise ValueError(f"mask {t} is {m.shape} {m.dtype}, expected {(h, w)} uint8 palette indices")
+            if rgb_sink is not None:
+                rgb_sink.write(f, "rgb24")
+            else:
+                _imwrite(rgb_dir / paths.RGB_FRAME.format(frame=t), f[..., ::-1])
+            mm = depth_to_millimetres(d)
+            if depth_sink is None:
+                _imwrite(depth_dir / paths.DEPTH_FRAME.format(frame=t), mm)
+            elif opt.depth_pix_fmt == "gray16le":
+                depth_sink.write(mm, "gray16le")
+            else:
+                depth_sink.write(np.clip(mm // 16, 0, 255).astype(np.uint8), "gray")
+            _imwrite(mask_dir / paths.MASK_FRAME.format(frame=t), cv2.cvtColor(colorize(m), cv2.COLOR_RGB2BGR))
+
+
+class _VideoSink:
+    """A PyAV encoder writing frames to ``path`` (context manager: flushes and closes on exit)."""
+
+    def __init__(self, path: Path, codec: str, pix_fmt: str, width: int, height: int, fps: int, options: dict):
+        self.path, self.codec, self.pix_fmt = path, codec, pix_fmt
+        self.size, self.fps, self.options = (width, height), fps, options
+
+    def __enter__(self) -> _VideoSink:
+        import av
+
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.container = av.open(str(self.path), "w")
+        self.stream = self.container.add_stream(self.codec, rate=Fraction(self.fps))
+        self.stream.width, self.stream.height = self.size
+        self.stream.pix_fmt = self.pix_fmt
+        self.stream.options = self.options
+        return self
+
+    def write(self, array: np.ndarray, fmt: str) -> None:
+        import av
+
+        frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(array), format=fmt)
+        for packet in self.stream.encode(frame):
+            self.container.mux(packet)
+
+    def __exit__(self, *exc) -> None:
+        try:
+            if exc[0] is None:
+                for packet in self.stream.encode():
+                    self.container.mux(packet)
+        finally:
+            self.container.close()
+
+
+def _imwrite(path: Path, image: np.ndarray) -> None:
+    import cv2
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(path), np.ascontiguousarray(image)):
+        raise OSError(f"could not write {path}")
 
 
 def _write_text(path: Path, text: str) -> None:
