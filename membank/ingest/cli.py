@@ -26,9 +26,10 @@ def register(app: typer.Typer) -> None:
 
 @ingest_app.command("hoi4d")
 def ingest_hoi4d(
-    root: str = typer.Argument(..., help="HOI4D dataset folder (or file:// URI): clips under it (merged layout) "
-                                         "and/or the archive folders HOI4D_release/, HOI4D_depth_video/, "
-                                         "HOI4D_annotations/, handpose/ or Hand_pose/, camera_params/."),
+    root: str = typer.Argument(..., help="HOI4D dataset folder or URI (file://…, s3://…; the *-root options too): "
+                                         "clips under it (merged layout) and/or the archive folders "
+                                         "HOI4D_release/, HOI4D_depth_video/, HOI4D_annotations/, handpose/ or "
+                                         "Hand_pose/, camera_params/. Remote clips are fetched one at a time."),
     out: str = typer.Option(..., "--out", "-o", help="Bank folder or URI (file://…, s3://…; created when missing, "
                                                      "appended to otherwise)."),
     clips: Path | None = typer.Option(None, "--clips", help="Clip list (release.txt style, CRLF ok); default: "
@@ -54,13 +55,13 @@ def ingest_hoi4d(
                                                                    "(default). --no-resume redoes every clip; "
                                                                    "triplets already in the bank are never "
                                                                    "duplicated."),
-    rgb_root: Path | None = typer.Option(None, "--rgb-root", help="Separate root of align_rgb/ (split download)."),
-    depth_root: Path | None = typer.Option(None, "--depth-root", help="Separate root of align_depth/."),
-    annotation_root: Path | None = typer.Option(None, "--annotation-root",
-                                                help="Separate root of 2Dseg/, 3Dseg/, objpose/, action/."),
-    hand_root: Path | None = typer.Option(None, "--hand-root",
-                                          help="Folder holding handpose/refinehandpose_* or Hand_pose/handpose_*."),
-    camera_root: Path | None = typer.Option(None, "--camera-root", help="Folder holding camera_params/."),
+    rgb_root: str | None = typer.Option(None, "--rgb-root", help="Separate root of align_rgb/ (split download)."),
+    depth_root: str | None = typer.Option(None, "--depth-root", help="Separate root of align_depth/."),
+    annotation_root: str | None = typer.Option(None, "--annotation-root",
+                                               help="Separate root of 2Dseg/, 3Dseg/, objpose/, action/."),
+    hand_root: str | None = typer.Option(None, "--hand-root",
+                                         help="Folder holding handpose/refinehandpose_* or Hand_pose/handpose_*."),
+    camera_root: str | None = typer.Option(None, "--camera-root", help="Folder holding camera_params/."),
     mano: Path | None = typer.Option(None, "--mano", help="Folder with your MANO_RIGHT/MANO_LEFT model files: 3-D "
                                                           "joints by MANO forward kinematics instead of lifting "
                                                           "kps2D with depth (optional; never shipped)."),
@@ -83,7 +84,7 @@ def ingest_hoi4d(
     from membank import storage
     from membank.ingest import jobs
     from membank.ingest.contact import MiningOptions
-    from membank.ingest.hoi4d import Hoi4dRoots
+    from membank.ingest.remote import discover_roots
 
     if engine not in jobs.ENGINES:
         typer.echo(f"error: --engine must be one of {', '.join(jobs.ENGINES)}, not {engine!r}", err=True)
@@ -94,12 +95,8 @@ def ingest_hoi4d(
     cats = [c for item in (categories or []) for c in item.split(",") if c.strip()]
     try:
         root_loc = storage.resolve(root)
-        if not root_loc.is_local:
-            raise ValueError(f"dataset root {root}: only local folders and file:// URIs are read (the bank may be "
-                             "on any pyarrow filesystem)")
-        root = root_loc.local_path()
-        roots = Hoi4dRoots.discover(root, rgb=rgb_root, depth=depth_root, annotations=annotation_root,
-                                    hands=hand_root, camera_params=camera_root)
+        roots = discover_roots(root_loc, rgb=rgb_root, depth=depth_root, annotations=annotation_root,
+                               hands=hand_root, camera_params=camera_root)
         selected = jobs.select_clips(roots, clips, cats, limit)
     except (FileNotFoundError, ValueError) as exc:
         typer.echo(f"error: {exc}", err=True)
@@ -111,7 +108,8 @@ def ingest_hoi4d(
         typer.echo(f"error: no clips to process under {roots.describe()}", err=True)
         raise typer.Exit(2)
     if run_id is None:
-        key = "\x1f".join([str(root.resolve()), str(clips.resolve() if clips else ""), ",".join(sorted(cats)),
+        root_key = str(root_loc.local_path().resolve()) if root_loc.is_local else str(root_loc)
+        key = "\x1f".join([root_key, str(clips.resolve() if clips else ""), ",".join(sorted(cats)),
                            str(limit)])
         run_id = f"hoi4d-{hashlib.sha1(key.encode()).hexdigest()[:10]}"
     options = jobs.IngestOptions(

@@ -40,6 +40,7 @@ from membank.bank import Bank
 from membank.ingest.contact import MiningOptions, StageError, mine_clip
 from membank.ingest.hoi4d import Hoi4dClip, Hoi4dRoots
 from membank.ingest.hoi4d.paths import ClipId
+from membank.ingest.remote import RemoteRoots, process_remote_clip
 from membank.storage import Location
 
 CONFIG_FILE = "config.json"
@@ -55,10 +56,10 @@ R = TypeVar("R")
 
 @dataclass(frozen=True)
 class ClipSpec:
-    """Where one clip is: its id and the dataset roots."""
+    """Where one clip is: its id and the dataset roots (local, or on remote storage: :mod:`membank.ingest.remote`)."""
 
     clip: str
-    roots: Hoi4dRoots
+    roots: Hoi4dRoots | RemoteRoots
     source: str = "hoi4d"
 
 
@@ -93,6 +94,8 @@ def process_clip(spec: ClipSpec, options: IngestOptions) -> ClipResult:
     """Mine one clip; every error becomes ``failure = {clip, stage, error}``. Pure: reads files, writes none."""
     from membank import schema
 
+    if isinstance(spec.roots, RemoteRoots):  # fetch the clip to local scratch, then come back here
+        return process_remote_clip(spec, options)
     t0 = time.perf_counter()
     clip = None
     try:

@@ -85,10 +85,10 @@ class RemoteRoots:
         try:
             local: dict[str, list[Path]] = {kind: [] for kind in KINDS}
             names: dict[str, str] = {}
-            copied: dict[tuple[int, str], Path] = {}  # one copy per distinct base folder
+            copied: dict[Location, Path] = {}  # one copy per distinct base folder
             for kind in KINDS:
                 for base in getattr(self, kind):
-                    key = (id(base.fs), base.path)
+                    key = base
                     if key not in copied:
                         copied[key] = scratch / str(len(copied))
                         copied[key].mkdir()
@@ -115,7 +115,9 @@ def _fetch_slice(base: Location, dest: Path, clip: ClipId) -> None:
         target.write_bytes(intrin.read_bytes())
 
 
-def discover_roots(root: str | os.PathLike | Location, **explicit: str | os.PathLike | None) -> Hoi4dRoots | RemoteRoots:
+def discover_roots(
+    root: str | os.PathLike | Location, **explicit: str | os.PathLike | None
+) -> Hoi4dRoots | RemoteRoots:
     """Roots for a dataset given as paths or URIs (see the module docstring). Raises ``FileNotFoundError`` or
     ``ValueError`` naming the root that is missing or cannot be resolved."""
     base = storage.resolve(root)
@@ -141,10 +143,7 @@ def process_remote_clip(spec, options):
         failure = {"clip": spec.clip, "stage": "fetch", "error": f"{type(exc).__name__}: {exc}"}
         return ClipResult(spec.clip, None, failure, [], time.perf_counter() - t0, time.perf_counter() - t0)
     if result.failure is not None:
-        error = result.failure.get("error", "")
-        for local_prefix, remote in names.items():
-            error = error.replace(local_prefix, remote)
-        result.failure = {**result.failure, "error": error}
+        result.failure = {**result.failure, "error": _rename(result.failure.get("error", ""), names)}
     result.warnings = [_rename(w, names) for w in result.warnings]
     result.seconds = time.perf_counter() - t0
     result.io_seconds += fetch_seconds

@@ -49,7 +49,8 @@ class HandPoseError(ValueError):
 _LATIN1 = frozenset({"latin1", "latin-1", "iso-8859-1", "iso8859-1", "l1"})
 
 
-def _latin1_encode(text: str, encoding: str = "utf-8") -> bytes:
+def latin1_encode(text: str, encoding: str = "utf-8") -> bytes:
+    """``_codecs.encode`` as pickles of protocol < 3 use it for bytes, restricted to latin-1 text."""
     if encoding.lower() not in _LATIN1 or not isinstance(text, str):
         raise UnsafePickleError(f"pickle asks for _codecs.encode(..., {encoding!r}); only latin-1 text is allowed")
     return text.encode("latin-1")
@@ -60,7 +61,7 @@ class RestrictedUnpickler(pickle.Unpickler):
 
     def find_class(self, module: str, name: str):
         if (module, name) == ("_codecs", "encode"):
-            return _latin1_encode
+            return latin1_encode
         if (module, name) in ALLOWED_GLOBALS:
             import importlib
 
