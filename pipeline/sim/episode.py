@@ -327,9 +327,57 @@ class Runtime:
     def _pipeline(self, prep: PreparedEpisode, method) -> MethodDecision:
         raise NotImplementedError("pipeline.decide is not available yet")
 
-    def _random_point(self, prep: PreparedEpisode) -> MethodDecision:
-        raise NotImplementedError("pipeline.decide is not available yet")
+    def candidates_config(self, seed: int):
+        from dataclasses import replace
 
+        from pipeline.candidates import CandidateConfig
+
+        return replace(CandidateConfig(), seed=seed, **self.candidate_config)
+
+    def _random_point(self, prep: PreparedEpisode) -> MethodDecision:
+        """Baseline: a uniformly random object pixel in the pointed ROI, then the grasp generator around it.
+
+        "Object pixel" = valid depth more than :data:`RANDOM_POINT_MIN_HEIGHT` above the table plane (the
+        robot knows its table; without this, most draws land on the table and the baseline is a straw man).
+        No gesture: candidates are ranked by score and attention alone.
+        """
+        from membank.camera import depth_to_points
+        from pipeline.candidates import generate_candidates
+        from pipeline.grasp import select_grasp
+        from pipeline.pointing import PointingError, locate_target
+
+        t0 = time.perf_counter()
+        obs = prep.observation
+        try:
+            pointed = locate_target(prep.pointing, obs)
+        except PointingError as exc:
+            return MethodDecision(None, None, error=str(exc), outcome="pointing_failed")
+        x0, y0, x1, y1 = pointed.roi_box
+        h, w = obs.depth.shape
+        x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
+        pts = depth_to_points(obs.depth, obs.intrinsics)[y0:y1, x0:x1]
+        T = obs.T_base_cam
+        height = pts @ T[2, :3] + T[2, 3]
+        ok = (obs.depth[y0:y1, x0:x1] > 0) & (height > RANDOM_POINT_MIN_HEIGHT)
+        vs, us = np.nonzero(ok)
+        if len(us) == 0:
+            return MethodDecision(None, None, error="no object pixel in the pointed region", outcome="no_grasp")
+        rng = np.random.default_rng([prep.candidate_seed, 1])
+        i = int(rng.integers(len(us)))
+        pixel = np.array([us[i] + x0, vs[i] + y0], dtype=np.float64)
+        point = pts[vs[i], us[i]]
+        t1 = time.perf_counter()
+        cands = generate_candidates(obs, self.candidates_config(prep.candidate_seed), attention_center=point,
+                                    attention_sigma=ATTENTION_SIGMA)
+        timings = {"pointing": t1 - t0, "candidates": time.perf_counter() - t1}
+        if not cands:
+            return MethodDecision(pixel, None, backend="none", timings=timings, outcome="no_grasp")
+        _, grasp = select_grasp(cands, None, 0.0, attention_center=point, attention_sigma=ATTENTION_SIGMA)
+        return MethodDecision(pixel, grasp, backend="none", timings=timings)
+
+
+RANDOM_POINT_MIN_HEIGHT = 0.005
+ATTENTION_SIGMA = 0.03
 
 # The grasp sampler budget of the evaluation: about a tenth of the runtime default's work per call, which
 # kept oracle success on 5 cluttered tasks (4/5 vs 3/5 with the default budget) at a quarter of the time.
