@@ -153,3 +153,29 @@ def test_crop_helpers():
     m[4:6, 4:6] = True
     assert contact.snap_to_mask(np.array([[0.0, 0.0], [4.0, 5.0], [20.0, 5.0]]), m).tolist() == [
         [4, 4], [4, 5], [5, 5]]
+
+
+def test_moved_rigid_object_is_followed_through_objpose(tmp_path):
+    from membank.ingest.hoi4d import writer
+
+    # The camera file says "static" but the object moves in the camera frame (as when it is picked up):
+    # only the per-frame objpose can carry the contact points back to the source frame.
+    c = drawn.draw_clip(camera_shift=0.5, pickle_frames=set(range(30)), approach=2.0)
+    centre_world = np.array([(c.object_box_world[0] + c.object_box_world[2]) / 2,
+                             (c.object_box_world[1] + c.object_box_world[3]) / 2, drawn.OBJECT_DEPTH])
+    objposes = {}
+    for t, pose in enumerate(c.camera_poses):
+        centre = np.linalg.inv(pose)[:3] @ np.append(centre_world, 1.0)
+        objposes[t] = [{"id": 1, "label": "Watercup", "center": dict(zip("xyz", centre.tolist(), strict=True)),
+                        "rotation": {"x": 0.0, "y": 0.0, "z": 0.0},
+                        "dimensions": {"length": 0.12, "width": 0.14, "height": 0.1}}]
+    for name, poses in (("with", objposes), ("without", None)):
+        writer.write_clip(tmp_path / name, CLIP, c.frames, c.depth, c.masks, c.hands, c.events, c.intrinsics,
+                          camera_poses=None, objposes=poses)
+    errors = {}
+    for name in ("with", "without"):
+        rows, _ = _mine(tmp_path / name, crop_size=0)
+        src = _to_source_px(rows[0])
+        truth = c.contact_pixels(rows[0]["source_frame"])
+        errors[name] = np.linalg.norm(src[:, None] - truth[None], axis=-1).min(axis=1).max()
+    assert errors["with"] < 3.0 < errors["without"]

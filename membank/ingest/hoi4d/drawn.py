@@ -84,6 +84,7 @@ def draw_clip(
     pickle_frames: set[int] | None = None,
     lazy: bool = False,
     events: list[Event] | None = None,
+    approach: float = 0.8,
 ) -> DrawnClip:
     """Draw a clip.
 
@@ -93,8 +94,9 @@ def draw_clip(
         lazy: ``frames``/``depth``/``masks`` are sequences that render each frame when indexed (for big
             clips: the writer then holds one frame at a time); otherwise arrays.
         events: default Reachout → Grasp (from 2 frames before contact) → Pickup.
+        approach: metres the hand travels (linearly, from frame 0) to reach the object at ``contact_frame``.
     """
-    scene = _Scene(width, height, num_frames, contact_frame, side, camera_shift, seed)
+    scene = _Scene(width, height, num_frames, contact_frame, side, camera_shift, seed, approach)
     rng = np.random.default_rng(seed + 1)
     hands: dict[int, dict] = {}
     for t in range(num_frames):
@@ -126,7 +128,7 @@ def draw_clip(
 class _Scene:
     """The static world, the camera path and the hand path; :meth:`render` draws one frame."""
 
-    def __init__(self, width, height, num_frames, contact_frame, side, camera_shift, seed):
+    def __init__(self, width, height, num_frames, contact_frame, side, camera_shift, seed, approach):
         self.width, self.height, self.side = width, height, side
         self.scale = width / 160.0
         self.K = Intrinsics(150.0 * self.scale, 150.0 * self.scale, width / 2 - 0.5, height / 2 - 0.5, width, height)
@@ -138,7 +140,7 @@ class _Scene:
         # thumb and index tips touch that face, the other tips wrap behind the box: all five are contacts.
         pinch_local = np.array([0.11, 0.0, 0.0])
         contact_offset = np.array([self.box[0], 0.01, OBJECT_DEPTH]) - pinch_local
-        start_offset = contact_offset + np.array([-0.8, 0.05, -0.05])
+        start_offset = contact_offset + np.array([-approach, 0.05, -0.05])
         a = np.minimum(np.arange(num_frames) / contact_frame, 1.0)[:, None, None]
         self.joints_world = template + (1 - a) * start_offset + a * contact_offset
         w2c = np.linalg.inv(self.poses)
