@@ -69,6 +69,12 @@ class Location:
     fs: pafs.FileSystem
     path: str
 
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Location) and self.path == other.path and self.fs.equals(other.fs)
+
+    def __hash__(self) -> int:  # pyarrow filesystems are not hashable; equal locations share type and path
+        return hash((self.fs.type_name, self.path))
+
     # ------------------------------------------------------------------ naming
     def __truediv__(self, part: str) -> Location:
         return Location(self.fs, posixpath.join(self.path, part) if self.path else part)

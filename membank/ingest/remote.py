@@ -106,6 +106,7 @@ def _fetch_slice(base: Location, dest: Path, clip: ClipId) -> None:
     for rel in slices:
         src = base / rel
         if src.is_dir():
+            (dest / rel).mkdir(parents=True, exist_ok=True)  # copy_files creates subfolders, not the target
             pafs.copy_files(src.path, str(dest / rel), source_filesystem=base.fs,
                             destination_filesystem=pafs.LocalFileSystem())
     intrin = base / paths.INTRINSICS_FILE.format(camera=clip.camera)

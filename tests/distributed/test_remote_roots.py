@@ -1,0 +1,35 @@
+import pyarrow.fs as pafs
+import pytest
+from distributed_clips import BAD_CLIP, CLIPS, RUN_ID, assert_same_bank, failures
+
+from membank.ingest import jobs
+from membank.ingest.hoi4d import Hoi4dRoots
+from membank.ingest.remote import RemoteRoots, discover_roots
+from membank.storage import Location
+
+
+def test_local_paths_and_file_uris_are_read_in_place(dataset):
+    for where in (dataset, str(dataset), dataset.as_uri()):
+        roots = discover_roots(where)
+        assert isinstance(roots, Hoi4dRoots) and roots.rgb == (dataset,)
+    with pytest.raises(FileNotFoundError, match="nothere"):
+        discover_roots(dataset / "nothere")
+
+
+@pytest.mark.parametrize("engine", ["local", "ray"])
+def test_a_dataset_on_a_non_local_filesystem_gives_the_same_bank(engine, request, dataset, reference_bank, tmp_path):
+    if engine == "ray":
+        request.getfixturevalue("ray_cluster")
+    # A SubTreeFileSystem is not local: clips are listed through pyarrow.fs and fetched one by one to scratch.
+    remote = Location(pafs.SubTreeFileSystem(str(dataset.parent), pafs.LocalFileSystem()), dataset.name)
+    roots = RemoteRoots.discover(remote)
+    clips = jobs.select_clips(roots)
+    assert sorted(str(c) for c in clips) == sorted([c for c, _ in CLIPS] + [BAD_CLIP])
+    bank = tmp_path / "bank"
+    summary = jobs.run_ingest(bank, roots, clips, jobs.IngestOptions(run_id=RUN_ID),
+                              engine=jobs.make_engine(2, engine=engine), progress=False)
+    assert summary.clips_ok == len(CLIPS) and summary.io_seconds > 0
+    assert_same_bank(bank, reference_bank)
+    [(clip, stage, error)] = failures(bank)
+    assert (clip, stage) == failures(reference_bank)[0][:2]
+    assert "membank-clip-" not in error and str(remote) in error  # names the remote file, not the scratch copy
