@@ -125,3 +125,32 @@ def test_graspnet_output_slot(tmp_path):
         candidates_from_graspnet(bad)
     with pytest.raises(ValueError, match="17"):
         candidates_from_graspnet(np.zeros((3, 5)))
+
+
+@pytest.mark.parametrize("category", ["mug", "hammer"])
+def test_candidates_lift_synthetic_world_objects(category):
+    import pybullet as p
+
+    from pipeline.sim.scenes import CAMERA_INTRINSICS, SceneConfig, build_scene
+    from pipeline.sim.tasks import load_tasks
+
+    task = next(t for t in load_tasks().values() if t.category == category)
+    small = SceneConfig(intrinsics=CAMERA_INTRINSICS.resize(320, 240), min_visible_part_pixels=20)
+    scene = build_scene(task, "single", np.random.default_rng(7), small)
+    try:
+        obs, frame = scene.observe()
+        grasps = generate_candidates(obs, FAST, object_mask=scene.target.mask(frame.body))
+        assert grasps
+        state = p.saveState(physicsClientId=scene.client)
+        outcomes = []
+        for g in grasps[:5]:
+            p.restoreState(state, physicsClientId=scene.client)
+            result = execute_grasp(scene.robot, scene.robot.gripper, g, obs.T_base_cam,
+                                   object_height=lambda: float(scene.target.pose()[2, 3]))
+            outcomes.append(result.outcome)
+            if result.success:
+                assert scene.robot.held_body() == scene.target.body_id
+                break
+        assert "success" in outcomes, outcomes
+    finally:
+        scene.close()
