@@ -45,10 +45,12 @@ class Method:
     Attributes:
         name: id used in records and on the command line.
         label: row label in the report.
-        group: 'ablation' (the paper's Table II rows incl. the full pipeline), 'backend', or 'baseline'.
+        group: 'ablation' (the paper's Table II rows incl. the full pipeline), 'backend', 'baseline', or
+            'reference' (the oracle: what execution allows when the decision is perfect).
         pointing, grasp_gesture, transfer, rotation, generator: stage switches.
         retrieval: 'gesture' (hierarchical: gesture top-K then image), 'image' (image only, Robo-ABC),
-            'category' (category filter then image, RAM), or 'random' (random point in the pointed region).
+            'category' (category filter then image, RAM), 'random' (random point in the pointed region), or
+            'oracle' (the true target point and intended orientation).
         backend: feature backend; None = the run's default.
     """
 
@@ -79,9 +81,11 @@ METHODS: dict[str, Method] = {
                rotation=False, retrieval="category"),
         Method("random_point", "Random point in the pointed region", "baseline", grasp_gesture=False,
                rotation=False, transfer=False, retrieval="random"),
+        Method("oracle", "Reference: true target point + intended orientation", "reference", retrieval="oracle"),
     )
 }
-DEFAULT_METHODS: tuple[str, ...] = tuple(METHODS)
+# The oracle is a ceiling, not a method; ask for it by name.
+DEFAULT_METHODS: tuple[str, ...] = tuple(m for m in METHODS if m != "oracle")
 # The comparison the issue asks to show on the cluttered suite.
 HEADLINE = ("no_pointing", "no_grasp_gesture", "robo_abc")
 

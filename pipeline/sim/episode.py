@@ -315,13 +315,21 @@ class Runtime:
                 present = {r[0] for r in con.execute("SELECT DISTINCT category FROM bank").fetchall()}
             finally:
                 con.close()
-            self._categories = {n: c.hoi4d_name for n, c in categories().items() if c.hoi4d_name in present}
+            # The bank names a category by its HOI4D name, or by its id where the official table has no name.
+            self._categories = {}
+            for n, c in categories().items():
+                for label in (c.hoi4d_name, c.hoi4d_id):
+                    if label in present:
+                        self._categories[n] = label
+                        break
         return self._categories.get(category)
 
     def decide(self, prep: PreparedEpisode, method) -> MethodDecision:
         """Run ``method`` (a :class:`pipeline.eval.Method`) on the episode's observation and gestures."""
         if method.retrieval == "random":
             return self._random_point(prep)
+        if method.retrieval == "oracle":
+            return self._oracle(prep)
         return self._pipeline(prep, method)
 
     def _pipeline(self, prep: PreparedEpisode, method) -> MethodDecision:
@@ -333,6 +341,23 @@ class Runtime:
         from pipeline.candidates import CandidateConfig
 
         return replace(CandidateConfig(), seed=seed, **self.candidate_config)
+
+    def _oracle(self, prep: PreparedEpisode) -> MethodDecision:
+        """Reference, not a method: the point the person meant and the intended orientation, then the same
+        generator and selection as the full pipeline. Its SR is the ceiling the execution side allows."""
+        from pipeline.candidates import generate_candidates
+        from pipeline.grasp import select_grasp
+
+        t0 = time.perf_counter()
+        pixel = prep.observation.intrinsics.project(prep.target_cam)
+        cands = generate_candidates(prep.observation, self.candidates_config(prep.candidate_seed),
+                                    attention_center=prep.target_cam, attention_sigma=ATTENTION_SIGMA)
+        timings = {"candidates": time.perf_counter() - t0}
+        if not cands:
+            return MethodDecision(pixel, None, backend="none", timings=timings, outcome="no_grasp")
+        _, grasp = select_grasp(cands, prep.R_intended_cam, ORACLE_LAMBDA, attention_center=prep.target_cam,
+                                attention_sigma=ATTENTION_SIGMA)
+        return MethodDecision(pixel, grasp, backend="none", timings=timings)
 
     def _random_point(self, prep: PreparedEpisode) -> MethodDecision:
         """Baseline: a uniformly random object pixel in the pointed ROI, then the grasp generator around it.
@@ -378,6 +403,7 @@ class Runtime:
 
 RANDOM_POINT_MIN_HEIGHT = 0.005
 ATTENTION_SIGMA = 0.03
+ORACLE_LAMBDA = 1.0
 
 # The grasp sampler budget of the evaluation: about a tenth of the runtime default's work per call, which
 # kept oracle success on 5 cluttered tasks (4/5 vs 3/5 with the default budget) at a quarter of the time.
