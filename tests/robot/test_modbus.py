@@ -102,3 +102,44 @@ def test_digital_io_gripper():
     blind = DigitalIOGripper(io, close_port=(0, 3), settle_s=0.0)
     assert math.isnan(blind.width())
     assert blind.close().object_detected  # without a sensor a closed gripper is assumed to hold
+
+
+def test_dh_gripper_over_a_real_serial_line():
+    """pyserial on one end of a pseudo-terminal, a simulated DH gripper answering on the other."""
+    import os
+    import select
+    import threading
+
+    pytest.importorskip("serial")
+    master, slave_fd = os.openpty()
+    port_name = os.ttyname(slave_fd)
+    device = modbus.SimulatedRTUPort(modbus.DHRegisterDevice(Jaws(obstacle=0.03)), slave=2)
+    stop = threading.Event()
+
+    def serve():
+        buf = b""
+        while not stop.is_set():
+            if not select.select([master], [], [], 0.05)[0]:
+                continue
+            buf += os.read(master, 256)
+            # A request is complete when its length (known from the function code) has arrived.
+            need = 8 if len(buf) < 7 or buf[1] != 0x10 else 9 + buf[6]
+            if len(buf) >= need:
+                device.write(buf[:need])
+                buf = buf[need:]
+                os.write(master, device.read(256))
+
+    thread = threading.Thread(target=serve, daemon=True)
+    thread.start()
+    try:
+        port = modbus.open_serial_port(port_name, timeout=0.5)
+        gripper = DHGripper(modbus.ModbusRTUClient(port, slave=2), poll_interval=0.0)
+        result = gripper.close()
+        assert result.object_detected
+        assert result.width == pytest.approx(0.03, abs=0.12 / 1000)
+        port.close()
+    finally:
+        stop.set()
+        thread.join(1.0)
+        os.close(master)
+        os.close(slave_fd)
