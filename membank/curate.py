@@ -202,14 +202,23 @@ def gesture_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.sqrt(((np.asarray(a) - np.asarray(b)) ** 2).sum(axis=-1).mean(axis=-1))
 
 
-def contacts_on_mask(points: np.ndarray, mask: np.ndarray) -> int:
-    """How many ``(k, 2)`` (u, v) crop-pixel points land on the ``(H, W)`` bool mask."""
-    if len(points) == 0:
+# Stored crops are resampled from the source frame (points scaled, masks nearest-neighbour), so a contact
+# on the object's rim can land a pixel off its mask; points this close (px) still count as on it.
+CONTACT_TOLERANCE_PX = 1.5
+
+
+def contacts_on_mask(points: np.ndarray, mask: np.ndarray, tolerance: float = CONTACT_TOLERANCE_PX) -> int:
+    """How many ``(k, 2)`` (u, v) crop-pixel points lie within ``tolerance`` px of the ``(H, W)`` bool mask."""
+    import cv2
+
+    if len(points) == 0 or not mask.any():
         return 0
+    # Exact Euclidean distance of every pixel to the nearest mask pixel (0 on the mask).
+    dist = cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
     cols = np.rint(points[:, 0]).astype(int)
     rows = np.rint(points[:, 1]).astype(int)
     inside = (cols >= 0) & (cols < mask.shape[1]) & (rows >= 0) & (rows < mask.shape[0])
-    return int(mask[rows[inside], cols[inside]].sum())
+    return int((dist[rows[inside], cols[inside]] <= tolerance).sum())
 
 
 @dataclass
