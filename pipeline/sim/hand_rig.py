@@ -113,9 +113,11 @@ class HandRig:
         for body in self.body_ids:
             p.resetBasePositionAndOrientation(body, [0.0, 0.0, -10.0], [0, 0, 0, 1], physicsClientId=self.client)
 
-    def mask(self, body: np.ndarray) -> np.ndarray:
-        """``(H, W)`` bool hand pixels of a segmentation ``body`` image (RenderedFrame.body)."""
-        return np.isin(body, self.body_ids)
+    def mask(self, body: np.ndarray, forearm: bool = True) -> np.ndarray:
+        """``(H, W)`` bool hand pixels of a segmentation ``body`` image (RenderedFrame.body); ``forearm=False``
+        leaves out the forearm stub (the hand up to the wrist, like HOI4D's 'Right Hand' label)."""
+        ids = self.body_ids if forearm else tuple(b for b in self.body_ids if b != self._forearm)
+        return np.isin(body, ids)
 
     def contact_points(self, body_id: int, link_index: int | None = None, max_distance: float = 0.004) -> np.ndarray:
         """``(n, 3)`` world points on ``body_id`` (one link, or all) within ``max_distance`` of the hand's skin.

@@ -166,3 +166,19 @@ def render(
     depth = f * n / (f - (f - n) * z)
     depth = np.where(background | (z >= 1.0), 0.0, depth).astype(np.float32)
     return RenderedFrame(rgb=rgb, depth=depth, body=body, link=link)
+
+
+def composite(front: RenderedFrame, back: RenderedFrame) -> RenderedFrame:
+    """Z-merge two renders through the same camera, as if their scenes had been rendered together.
+
+    Exact for the tiny renderer without shadows (each pixel shows its nearest surface), so a static
+    backdrop rendered once can be merged under every frame of the moving bodies, which is cheaper
+    than drawing the backdrop's many pixels again.
+    """
+    take = (front.depth > 0) & ((back.depth <= 0) | (front.depth <= back.depth))
+    return RenderedFrame(
+        rgb=np.where(take[..., None], front.rgb, back.rgb),
+        depth=np.where(take, front.depth, back.depth),
+        body=np.where(take, front.body, back.body),
+        link=np.where(take, front.link, back.link),
+    )
