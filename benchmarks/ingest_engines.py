@@ -8,7 +8,9 @@ ingests the same clips into a fresh bank with each engine and prints one line pe
 - ``ray ×1`` / ``ray ×2``: Ray tasks on a local 2-CPU cluster, at most 1 / 2 clips in flight. The cluster is
   started once; its startup is printed on its own line, and the ray rows are the job alone.
 
-Every run must produce the same triplets (checked), so the figures compare like with like.
+Every run must produce the same triplets (checked), so the figures compare like with like. The last
+column is the mean time a clip took inside its worker (reading + mining): the rest of a row's seconds is
+engine overhead (process start, imports on fresh workers, result transfer) and waiting.
 
     .venv/bin/python benchmarks/ingest_engines.py [--clips 16] [--width 640] [--frames 60] [--repeats 1]
 """
@@ -93,10 +95,12 @@ def main() -> None:
 
         base = results[("local", 1)][0]
         print(f"ray local cluster startup (2 CPUs): {startup:.1f} s (paid once per job, not in the rows below)")
-        print(f"{'engine':<10} {'workers':>7} {'seconds':>8} {'clips/s':>8} {'vs local×1':>11} {'triplets':>9}")
+        print(f"{'engine':<10} {'workers':>7} {'seconds':>8} {'clips/s':>8} {'vs local×1':>11} {'triplets':>9} "
+              f"{'s/clip in worker':>17}")
         for (name, workers), (seconds, summary) in results.items():
             print(f"{name:<10} {workers:>7} {seconds:>8.2f} {summary.clips_ok / seconds:>8.2f} "
-                  f"{base / seconds:>10.2f}× {summary.triplets_added:>9}")
+                  f"{base / seconds:>10.2f}× {summary.triplets_added:>9} "
+                  f"{summary.worker_seconds / max(summary.clips_total, 1):>17.3f}")
         for name in ("local", "ray"):
             s1, s2 = results[(name, 1)][0], results[(name, 2)][0]
             print(f"{name}: 2 workers are {s1 / s2:.2f}× as fast as 1")

@@ -33,8 +33,9 @@ R = TypeVar("R")
 DEFAULT_RETRIES = 3
 INSTALL_HINT = "the ray engine needs Ray: pip install 'membank[distributed]' (ray[data]>=2.9)"
 
-# Quiet, private defaults for clusters this engine starts; a user's own settings win.
-_RAY_ENV_DEFAULTS = {"RAY_USAGE_STATS_ENABLED": "0", "RAY_AUTH_MODE": "disabled"}
+# Quiet, private defaults for a local cluster this engine starts (an existing cluster keeps its own auth);
+# a user's own settings win.
+_LOCAL_CLUSTER_ENV = {"RAY_USAGE_STATS_ENABLED": "0", "RAY_AUTH_MODE": "disabled"}
 
 
 def _import_ray():
@@ -94,10 +95,10 @@ class RayEngine:
         self._pending: dict[Any, Any] = {}
         self._owns_connection = not ray.is_initialized()
         if self._owns_connection:
-            for key, value in _RAY_ENV_DEFAULTS.items():
-                os.environ.setdefault(key, value)
             kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": True}
             if address is None:
+                for key, value in _LOCAL_CLUSTER_ENV.items():
+                    os.environ.setdefault(key, value)
                 kwargs["num_cpus"] = workers or os.cpu_count() or 1
             else:
                 kwargs["address"] = address
