@@ -16,3 +16,6 @@ def register(app: typer.Typer) -> None:
     from pipeline.robot import cli as robot_cli
 
     robot_cli.register(app)
+    from pipeline.sim import synth_cli
+
+    synth_cli.register(app)
