@@ -231,7 +231,7 @@ def test_curation_on_a_non_local_filesystem(tmp_path, rng):
 def test_contacts_on_mask_tolerates_a_pixel_of_resampling():
     mask = np.zeros((20, 20), bool)
     mask[5:15, 5:15] = True
-    pts = np.array([[10, 10], [15.4, 10], [16, 16], [18, 10], [-3, 2]], np.float32)
+    pts = np.array([[10, 10], [15.4, 10], [15, 15], [18, 10], [-3, 2]], np.float32)
     # inside; 1 px right of the edge; √2 px diagonally; 4 px off; outside the crop
     assert curate.contacts_on_mask(pts, mask) == 3
     assert curate.contacts_on_mask(pts, mask, tolerance=0) == 1
