@@ -11,6 +11,7 @@ one whose wrist angle (joint 6) is closer to the robot's current one.
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -19,7 +20,7 @@ import numpy as np
 
 from pipeline.grasp import Grasp
 from pipeline.robot.gripper_geometry import WHEELTEC_120, GripperGeometry
-from pipeline.robot.protocols import Gripper, RobotError, UnreachableError
+from pipeline.robot.protocols import Gripper, MotionError, RobotError, UnreachableError
 
 OUTCOMES = ("success", "refused", "no_contact", "slipped", "motion_error")
 
@@ -199,7 +200,11 @@ def execute_grasp(
         An :class:`ExecutionResult`: 'success' when the gripper still holds something after the lift
         (and the object rose enough), 'no_contact' when the close found nothing, 'slipped' when it was
         lost (or not raised) during the lift, 'refused' when planning refused, 'motion_error' when the
-        robot raised :class:`RobotError` mid-way (the robot is stopped).
+        robot raised :class:`MotionError` mid-way (the robot is stopped).
+
+    Raises:
+        SafetyStopError, RobotConnectionError, GripperError: not grasp outcomes but a robot that needs a
+        person; they propagate after the adapter stopped what it could.
     """
     cfg = config or ExecuteConfig()
     timings: dict[str, float] = {}
@@ -226,8 +231,11 @@ def execute_grasp(
         t = time.perf_counter()
         robot.move_linear(plan.T_lift, cfg.lift_speed)
         timings["lift"] = time.perf_counter() - t
-    except RobotError as exc:
-        robot.stop()
+    except MotionError as exc:
+        # Blocked or rejected mid-way: a grasp outcome. Safety stops and lost connections are not; they
+        # propagate (the adapter has already stopped the arm).
+        with contextlib.suppress(RobotError):
+            robot.stop()
         return ExecutionResult("motion_error", str(exc), plan, timings=timings)
     held = gripper.object_held()
     width = gripper.width()

@@ -14,7 +14,7 @@ import os
 import tempfile
 
 import numpy as np
-from scipy.spatial.transform import Rotation, Slerp
+from scipy.spatial.transform import Rotation
 
 from pipeline.robot import sr3
 from pipeline.robot.gripper_geometry import WHEELTEC_120, GripperGeometry
@@ -25,8 +25,6 @@ FINGER_FRICTION = 1.5
 DEFAULT_GRIP_FORCE = 40.0
 # The xCore joint-speed bands for a commanded TCP speed (mm/s → fraction of max joint speed), §1.2.
 _JOINT_SPEED_BANDS = ((100.0, 0.1), (200.0, 0.3), (500.0, 0.5), (800.0, 0.8), (np.inf, 1.0))
-_IK_STEP = 0.005  # m between IK waypoints of a straight-line move
-_IK_ROT_STEP = 0.03  # rad
 
 
 def joint_speed_fraction(speed_m_s: float) -> float:
@@ -189,32 +187,9 @@ class SimSR3:
         return path[i] * (1 - f) + path[nxt] * f
 
     def plan_linear(self, T_base_tcp: np.ndarray, seed: np.ndarray | None = None) -> np.ndarray:
-        """``(K, 6)`` joint waypoints of a straight TCP line from the current (or ``seed``) pose to ``T_base_tcp``.
-
-        Raises :class:`UnreachableError` when a waypoint has no solution in the limits or the arm would
-        have to flip its configuration along the way.
-        """
-        q0 = self.joint_positions() if seed is None else np.asarray(seed, dtype=np.float64)
-        T0 = sr3.forward_kinematics(q0) @ sr3.T_FLANGE_TCP
-        T1 = np.asarray(T_base_tcp, dtype=np.float64)
-        dist = float(np.linalg.norm(T1[:3, 3] - T0[:3, 3]))
-        rots = Rotation.from_matrix(np.stack([T0[:3, :3], T1[:3, :3]]))
-        angle = float((rots[1] * rots[0].inv()).magnitude())
-        n = max(int(np.ceil(max(dist / _IK_STEP, angle / _IK_ROT_STEP))), 1)
-        slerp = Slerp([0.0, 1.0], rots)
-        path = [q0]
-        for s in np.linspace(0.0, 1.0, n + 1)[1:]:
-            T = np.eye(4)
-            T[:3, :3] = slerp([s]).as_matrix()[0]
-            T[:3, 3] = T0[:3, 3] + s * (T1[:3, 3] - T0[:3, 3])
-            q = sr3.inverse_kinematics(sr3.flange_pose_for_tcp(T), path[-1], restarts=0)
-            if q is None or np.max(np.abs(q - path[-1])) > 0.35:
-                raise UnreachableError(
-                    f"straight line to TCP {np.round(T1[:3, 3], 3).tolist()} leaves the SR3's reach or joint limits "
-                    f"at {np.round(T[:3, 3], 3).tolist()} ({s:.0%} of the way)"
-                )
-            path.append(q)
-        return np.stack(path)
+        """``(K, 6)`` joint waypoints of a straight TCP line from the current (or ``seed``) configuration to
+        ``T_base_tcp`` (see :func:`pipeline.robot.sr3.line_waypoints`)."""
+        return sr3.line_waypoints(self.joint_positions() if seed is None else seed, T_base_tcp)
 
     def _hold_arm(self, q: np.ndarray) -> None:
         self._p.setJointMotorControlArray(

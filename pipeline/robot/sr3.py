@@ -16,9 +16,10 @@ At q = 0 the arm stands straight up; with joint 2 = +90° it lies along +x (reac
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial.transform import Rotation
+from scipy.spatial.transform import Rotation, Slerp
 
 from pipeline.robot.gripper_geometry import WHEELTEC_120, GripperGeometry
+from pipeline.robot.protocols import UnreachableError
 
 JOINT_NAMES = ("joint1", "joint2", "joint3", "joint4", "joint5", "joint6")
 JOINT_ORIGINS = np.array(
@@ -168,6 +169,42 @@ def _solve_batch(T_target, seeds, iterations, pos_tol, rot_tol) -> np.ndarray:
 def flange_pose_for_tcp(T_base_tcp: np.ndarray, T_flange_tcp: np.ndarray = T_FLANGE_TCP) -> np.ndarray:
     """``T_base_flange`` (4, 4) that puts the tool at ``T_base_tcp``."""
     return np.asarray(T_base_tcp, dtype=np.float64) @ np.linalg.inv(T_flange_tcp)
+
+
+LINE_STEP = 0.005  # m between IK waypoints of a straight-line move
+LINE_ROT_STEP = 0.03  # rad
+# A larger joint jump between neighbouring waypoints means the arm would change configuration mid-line.
+LINE_MAX_JUMP = 0.35  # rad
+
+
+def line_waypoints(q0: np.ndarray, T_base_tcp: np.ndarray, T_flange_tcp: np.ndarray = T_FLANGE_TCP) -> np.ndarray:
+    """``(K, 6)`` joint waypoints (every 5 mm / 0.03 rad) of a straight TCP line from configuration ``q0``
+    to ``T_base_tcp``, each IK seeded by the previous one.
+
+    Raises :class:`UnreachableError` when a waypoint has no solution in the limits or the arm would have
+    to flip its configuration along the way.
+    """
+    q0 = np.asarray(q0, dtype=np.float64)
+    T0 = forward_kinematics(q0) @ T_flange_tcp
+    T1 = np.asarray(T_base_tcp, dtype=np.float64)
+    dist = float(np.linalg.norm(T1[:3, 3] - T0[:3, 3]))
+    rots = Rotation.from_matrix(np.stack([T0[:3, :3], T1[:3, :3]]))
+    angle = float((rots[1] * rots[0].inv()).magnitude())
+    n = max(int(np.ceil(max(dist / LINE_STEP, angle / LINE_ROT_STEP))), 1)
+    slerp = Slerp([0.0, 1.0], rots)
+    path = [q0]
+    for s in np.linspace(0.0, 1.0, n + 1)[1:]:
+        T = np.eye(4)
+        T[:3, :3] = slerp([s]).as_matrix()[0]
+        T[:3, 3] = T0[:3, 3] + s * (T1[:3, 3] - T0[:3, 3])
+        q = inverse_kinematics(flange_pose_for_tcp(T, T_flange_tcp), path[-1], restarts=0)
+        if q is None or np.max(np.abs(q - path[-1])) > LINE_MAX_JUMP:
+            raise UnreachableError(
+                f"straight line to TCP {np.round(T1[:3, 3], 3).tolist()} leaves the SR3's reach or joint limits "
+                f"at {np.round(T[:3, 3], 3).tolist()} ({s:.0%} of the way)"
+            )
+        path.append(q)
+    return np.stack(path)
 
 
 def _inertia_xml(mass: float, size: tuple[float, float, float]) -> str:

@@ -267,6 +267,10 @@ class XCoreRobot:
         seed = self.joint_positions() if seed is None else seed
         return sr3.inverse_kinematics(sr3.flange_pose_for_tcp(T_base_tcp), seed)
 
+    def plan_linear(self, T_base_tcp: np.ndarray, seed: np.ndarray | None = None) -> np.ndarray:
+        """Joint waypoints of a straight TCP line on the SR3 model (raises UnreachableError); never moves."""
+        return sr3.line_waypoints(self.joint_positions() if seed is None else seed, T_base_tcp)
+
     # ----- motion ------------------------------------------------------------------------------------------
     def _speed_mm(self, speed: float | None) -> float:
         v = self.speed if speed is None else min(float(speed), self.max_speed)

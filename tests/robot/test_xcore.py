@@ -167,3 +167,21 @@ def test_dry_run_logs_every_command_and_moves_nothing(scene, controller):
     assert any(s.startswith("[dry-run] XPRWModbusRTUReg") for s in skipped)
     assert {c.name for c in arm.commands if c.sent} <= {"robotInfo", "powerState", "posture", "cartPosture",
                                                          "jointPos"}
+
+
+def test_an_emergency_stop_during_a_pick_propagates_out_of_execute_grasp(scene, controller, arm):
+    box = scene.box([0.45, 0.05, 0.04], [0.025, 0.03, 0.04])
+    scene.settle(60)
+    gripper = DHGripper(XPanelModbus(arm), poll_interval=0.0)
+    controller.schedule(12, controller.emergency_stop)
+    with pytest.raises(SafetyStopError):
+        execute_grasp(arm, gripper, top_down([0.45, 0.05, 0.07]), T_BASE_CAM, object_height=lambda: scene.height(box))
+    assert controller.power == xcore_sim.PowerState.estop
+
+
+def test_execute_grasp_refuses_out_of_reach_grasps_before_the_controller_hears_anything(controller, arm):
+    gripper = DHGripper(XPanelModbus(arm), poll_interval=0.0)
+    sent = len(controller.calls)
+    result = execute_grasp(arm, gripper, top_down([0.66, 0.3, 0.05]), T_BASE_CAM)
+    assert result.outcome == "refused" and "reach" in result.message
+    assert controller.calls[sent:] == ["jointPos"]  # the plan read where the arm is; nothing else
