@@ -47,7 +47,7 @@ def ingest_hoi4d(
     address: str | None = typer.Option(None, "--address", help="--engine ray: an existing cluster ('auto', "
                                                                "'ray://head:10001', 'host:6379'); default: start a "
                                                                "local one for this job."),
-    retries: int = typer.Option(3, "--retries", help="--engine ray: reruns of a clip whose worker died; then it is "
+    retries: int = typer.Option(3, "--retries", help="Reruns of a clip whose worker process died; then it is "
                                                      "a failure record (stage 'worker') that a resume retries."),
     run_id: str | None = typer.Option(None, "--run-id", help="Run name under BANK/runs/. Default: derived from the "
                                                              "root and the selection, so the same command resumes."),

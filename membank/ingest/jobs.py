@@ -139,29 +139,80 @@ class SerialEngine:
 
 
 class ProcessPoolEngine:
-    """Local worker processes (forkserver: workers start clean, without the parent's threads)."""
+    """Local worker processes (forkserver: workers start clean, without the parent's threads).
 
-    def __init__(self, workers: int) -> None:
+    A worker that dies (OOM killer, a segfault in a decoder) breaks the whole pool; the pool is then
+    rebuilt and each clip that was in flight is rerun alone in a pool of its own (up to ``retries`` times),
+    so only the clip that kills its worker becomes a failure record, with stage ``worker`` (not marked
+    done, so a resumed run retries it).
+    """
+
+    def __init__(self, workers: int, retries: int = 1) -> None:
+        self.workers = max(1, workers)
+        self.retries = retries
+        self._pool = self._new_pool()
+
+    def _new_pool(self) -> ProcessPoolExecutor:
         import multiprocessing as mp
 
-        self.workers = max(1, workers)
-        self._pool = ProcessPoolExecutor(self.workers, mp_context=mp.get_context("forkserver"))
+        return ProcessPoolExecutor(self.workers, mp_context=mp.get_context("forkserver"))
 
     def map_unordered(self, fn: Callable[[T], R], items: Sequence[T]) -> Iterator[R]:
-        pending: set[Future] = set()
+        from concurrent.futures.process import BrokenProcessPool
+
+        from membank.ingest.ray_engine import worker_crash_result
+
+        pending: dict[Future, T] = {}
         queue = iter(items)
-        # keep a bounded number in flight so results stream back and memory stays flat
-        for item in queue:
-            pending.add(self._pool.submit(fn, item))
-            if len(pending) >= 2 * self.workers:
-                break
-        while pending:
-            done, pending = wait(pending, return_when=FIRST_COMPLETED)
-            for fut in done:
+
+        def refill() -> None:
+            # a bounded number in flight, so results stream back and memory stays flat
+            while len(pending) < 2 * self.workers:
                 nxt = next(queue, None)
-                if nxt is not None:
-                    pending.add(self._pool.submit(fn, nxt))
-                yield fut.result()
+                if nxt is None:
+                    return
+                pending[self._pool.submit(fn, nxt)] = nxt
+
+        refill()
+        while pending:
+            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+            broken = False
+            for fut in done:
+                item = pending.pop(fut)
+                try:
+                    result = fut.result()
+                except BrokenProcessPool:
+                    broken = True
+                    pending[fut] = item
+                    continue
+                yield result
+            if broken:
+                # every future of a broken pool fails: rebuild it, and rerun each clip that was in flight
+                # alone, so only the one that kills its worker is charged
+                in_flight = list(pending.items())
+                pending.clear()
+                self._pool.shutdown(wait=False, cancel_futures=True)
+                self._pool = self._new_pool()
+                for fut, item in in_flight:
+                    if fut.done() and not fut.cancelled() and fut.exception() is None:
+                        yield fut.result()
+                    else:
+                        yield self._run_alone(fn, item, worker_crash_result)
+            refill()
+
+    def _run_alone(self, fn: Callable[[T], R], item: T, on_crash: Callable) -> R:
+        """``fn(item)`` in a one-worker pool of its own, up to ``retries`` times; then ``on_crash``'s record."""
+        import multiprocessing as mp
+        from concurrent.futures.process import BrokenProcessPool
+
+        error: BaseException = BrokenProcessPool("worker died")
+        for _ in range(self.retries):
+            with ProcessPoolExecutor(1, mp_context=mp.get_context("forkserver")) as solo:
+                try:
+                    return solo.submit(fn, item).result()
+                except BrokenProcessPool as exc:
+                    error = exc
+        return on_crash(item, error, self.retries + 1)
 
     def close(self) -> None:
         self._pool.shutdown(wait=False, cancel_futures=True)
@@ -180,7 +231,7 @@ def make_engine(workers: int, engine: str = "local", address: str | None = None,
         return RayEngine(workers=workers if workers >= 1 else None, address=address, retries=retries)
     if engine != "local":
         raise ValueError(f"unknown engine {engine!r}; choose one of {', '.join(ENGINES)}")
-    return SerialEngine() if workers <= 1 else ProcessPoolEngine(workers)
+    return SerialEngine() if workers <= 1 else ProcessPoolEngine(workers, retries=retries)
 
 
 # ---------------------------------------------------------------------- runs

@@ -42,3 +42,14 @@ def membank(*args: str, timeout: float = 120, subprocess_run: bool = False) -> C
     if res.exception is not None and not isinstance(res.exception, SystemExit):
         raise res.exception
     return CliResult(res.exit_code, res.stdout, res.stderr)
+
+
+def die_on_item(item):
+    """For pool tests: the worker process dies on item 'die', sleeps a little otherwise."""
+    import os
+    import time
+
+    if item == "die":
+        os._exit(3)
+    time.sleep(0.05)
+    return item

@@ -177,3 +177,28 @@ def test_sigkill_mid_run_then_rerun_gives_exactly_the_uninterrupted_triplets(tmp
     assert Bank.open(bank).manifest["counts"]["triplets"] == 10
     kp = np.array(rows[0][4])
     assert kp.shape == (63,)
+
+
+def test_a_dying_worker_costs_only_its_clip():
+    from ingest_clips import die_on_item
+
+    from membank.ingest.jobs import ClipSpec, ProcessPoolEngine
+
+    items = [ClipSpec(f"c{i}", None) for i in range(3)]
+    engine = ProcessPoolEngine(2, retries=1)
+    try:
+        spec_die = ClipSpec("die", None)
+        out = list(engine.map_unordered(_clip_or_die, [*items[:2], spec_die, items[2]]))
+    finally:
+        engine.close()
+    ok = sorted(r for r in out if isinstance(r, str))
+    failed = [r for r in out if not isinstance(r, str)]
+    assert ok == ["c0", "c1", "c2"]
+    assert [(f.clip, f.failure["stage"]) for f in failed] == [("die", jobs.WORKER_STAGE)]
+    assert die_on_item  # imported so forkserver workers can resolve the module
+
+
+def _clip_or_die(spec):
+    from ingest_clips import die_on_item
+
+    return die_on_item(spec.clip)
