@@ -67,13 +67,13 @@ def run_scene(task, rng, top_k: int) -> dict:
 
         outcomes, t_exec = [], []
         for g in cands[:top_k]:
-            p.restoreState(state, physicsClientId=scene.client)
+            scene.robot.restore(state)
             t0 = time.perf_counter()
             outcomes.append(execute_grasp(robot, robot.gripper, g, obs.T_base_cam, object_height=height).outcome)
             t_exec.append(time.perf_counter() - t0)
             if outcomes[-1] == "success":
                 break
-        p.restoreState(state, physicsClientId=scene.client)
+        scene.robot.restore(state)
         base = execute_grasp(robot, robot.gripper, baseline_grasp(obs, mask), obs.T_base_cam, object_height=height)
         return {
             "category": task.category, "candidates": len(cands), "seconds_candidates": t_cand,

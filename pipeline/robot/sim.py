@@ -113,6 +113,13 @@ class SimSR3:
         self._hold_arm(q)
         self.gripper._drive_fingers(half, self.geometry.max_force)
 
+    def restore(self, state_id: int) -> None:
+        """``p.restoreState`` plus the motors: a snapshot holds joint states but not motor targets, so
+        without this the arm would chase whatever it was last commanded before the snapshot was restored."""
+        self._p.restoreState(stateId=state_id, physicsClientId=self.client)
+        self._hold_arm(self.joint_positions())
+        self.gripper._drive_fingers(float(self.gripper._finger_positions().mean()), self.geometry.max_force)
+
     def joint_positions(self) -> np.ndarray:
         """``(6,)`` measured joint angles, rad."""
         states = self._p.getJointStates(self.body, self.arm_joints, physicsClientId=self.client)

@@ -42,7 +42,7 @@ def test_candidates_on_a_primitive_include_one_that_lifts_it(scene, shape):
     state = scene.p.saveState(physicsClientId=scene.client)
     outcomes = []
     for g in grasps[:3]:
-        scene.p.restoreState(state, physicsClientId=scene.client)
+        robot.restore(state)
         outcomes.append(execute_grasp(robot, robot.gripper, g, T_WORLD_CAM,
                                       object_height=lambda: scene.height(body)).outcome)
         if outcomes[-1] == "success":
@@ -144,7 +144,7 @@ def test_candidates_lift_synthetic_world_objects(category):
         state = p.saveState(physicsClientId=scene.client)
         outcomes = []
         for g in grasps[:5]:
-            p.restoreState(state, physicsClientId=scene.client)
+            scene.robot.restore(state)
             result = execute_grasp(scene.robot, scene.robot.gripper, g, obs.T_base_cam,
                                    object_height=lambda: float(scene.target.pose()[2, 3]))
             outcomes.append(result.outcome)

@@ -128,3 +128,14 @@ def test_a_grasp_that_slips_is_reported(scene):
                            object_height=lambda: scene.height(box))
     assert result.outcome == "slipped"
     assert result.lift is not None and result.lift < 0.10
+
+
+def test_restoring_a_snapshot_also_resets_the_motors(scene):
+    robot = SimSR3(scene.client)
+    state = scene.p.saveState(physicsClientId=scene.client)
+    q0 = robot.joint_positions()
+    execute_grasp(robot, robot.gripper, top_down([0.45, -0.1, 0.06]), T_BASE_CAM)  # moves, closes on nothing
+    robot.restore(state)
+    scene.settle(240)
+    np.testing.assert_allclose(robot.joint_positions(), q0, atol=2e-3)
+    assert robot.gripper.width() == pytest.approx(robot.geometry.max_width, abs=1e-3)
