@@ -79,7 +79,7 @@ class MiningOptions:
     num_contact_points: int = 5
     hand_box_pad: float = 0.4  # hand pixels kept inside the kps2D box padded by this fraction
     occlusion_margin: int = 2  # px around the object box that must be hand-free in the source frame
-    max_lookback: int | None = None  # frames searched back from t_c for the source frame (None = to 0)
+    max_lookback: int | None = 90  # frames searched back from t_c for the source frame (None = to frame 0)
     crop_size: int = 256  # stored crop side (0 = native resolution)
     crop_scale: float = 1.25  # crop side / object box side
     min_crop_fraction: float = 150 / 1080  # minimum crop side / frame height
@@ -223,6 +223,7 @@ def _mine_window(clip, side, category, window, contact: _Contact, K, num_frames,
     t_c = contact.frame
     with stage("decode"):
         depth_c = clip.depth([t_c])[t_c]
+        _check_size(depth_c, K, clip, "depth", t_c)
     with stage("contact"):
         uv_c = contact_points(contact.hand_mask, contact.component, contact.hand.kps2d, opt)
         points_c = _lift_on_object(uv_c, depth_c, contact.component, K)
@@ -237,6 +238,7 @@ def _mine_window(clip, side, category, window, contact: _Contact, K, num_frames,
     t_0, uv_0, comp_0 = found
     with stage("decode"):
         rgb = clip.rgb([t_0])[t_0]
+        _check_size(rgb, K, clip, "RGB", t_0)
     with stage("crop"):
         uv_0 = snap_to_mask(uv_0, comp_0)
         box = square_crop_box(_mask_box(comp_0), K.height, opt)
@@ -282,6 +284,12 @@ def _mine_window(clip, side, category, window, contact: _Contact, K, num_frames,
         "window_end": window.end,
         "run_id": run_id,
     }
+
+
+def _check_size(image: np.ndarray, K: Intrinsics, clip: Hoi4dClip, what: str, frame: int) -> None:
+    if image.shape[:2] != (K.height, K.width):
+        raise ValueError(f"clip {clip.id}: {what} frame {frame} is {image.shape[1]}x{image.shape[0]} but the "
+                         f"2Dseg masks are {K.width}x{K.height}")
 
 
 def contact_points(hand_mask: np.ndarray, component: np.ndarray, kps2d: np.ndarray, opt: MiningOptions) -> np.ndarray:

@@ -89,10 +89,8 @@ class Hoi4dClip:
 
     @cached_property
     def num_frames(self) -> int:
-        """Frame count: the masks' (one PNG per frame), else the RGB video's."""
-        if self.mask_files:
-            return max(self.mask_files) + 1
-        return video.video_frame_count(self.rgb_video) if self.rgb_video else 0
+        """Frame count, from the masks (one PNG per frame, 0-based), which mining needs anyway."""
+        return max(self.mask_files) + 1
 
     @cached_property
     def frame_size(self) -> tuple[int, int]:

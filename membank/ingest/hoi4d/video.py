@@ -102,22 +102,6 @@ def read_video_frames(path: Path, frames: Iterable[int], kind: str = "rgb") -> d
     return out
 
 
-def video_frame_count(path: Path) -> int:
-    """Number of frames the container declares (0 when it does not say)."""
-    import av
-
-    try:
-        with av.open(str(path)) as container:
-            stream = container.streams.video[0]
-            if stream.frames:
-                return int(stream.frames)
-            if stream.duration and stream.average_rate:
-                return int(round(float(stream.duration * stream.time_base * stream.average_rate)))
-    except (av.error.FFmpegError, OSError, IndexError) as exc:
-        raise VideoError(f"{path}: cannot open video ({exc})") from exc
-    return 0
-
-
 def _to_array(frame, kind: str, path: Path) -> np.ndarray:
     if kind == "depth":
         arr = frame.to_ndarray(format="gray16le")
