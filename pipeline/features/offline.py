@@ -45,8 +45,12 @@ DISTANCE_SCALE = 0.05
 DENSITY_SCALE = 0.12
 COLOUR_SCALE = 0.15
 BLOCK_WEIGHTS = {"position": 1.0, "distance": 0.5, "density": 0.5, "colour": 0.35}
-N_FREQUENCIES = 48
+N_FREQUENCIES = 32
 DENSITY_RADIUS = 0.12  # Gaussian sigma of the local density, in units of √area
+# Registration score = mask IoU + these weights × colour / edge agreement inside the overlap.
+REGISTRATION_COLOUR = 1.0
+REGISTRATION_EDGES = 0.5
+REFINED_HYPOTHESES = 3
 
 
 @dataclass
@@ -163,11 +167,16 @@ def _component_near_centre(mask: np.ndarray) -> np.ndarray | None:
 
 
 def _rff(values: np.ndarray, length: float, seed: int) -> np.ndarray:
-    """Random Fourier features ``(..., 2F)`` of ``values (..., D)`` whose dot product ≈ exp(−‖Δ‖²/2ℓ²)."""
+    """Random Fourier features ``(2F, h, w)`` float32 of ``values (h, w, D)``: dot products ≈ exp(−‖Δ‖²/2ℓ²)."""
+    h, w, d = values.shape
     rng = np.random.default_rng(seed)
-    omega = rng.normal(0.0, 1.0 / length, size=(values.shape[-1], N_FREQUENCIES))
-    phase = values @ omega
-    return np.concatenate([np.cos(phase), np.sin(phase)], axis=-1) / np.sqrt(N_FREQUENCIES)
+    omega = rng.normal(0.0, 1.0 / length, size=(N_FREQUENCIES, d)).astype(np.float32)
+    phase = omega @ values.reshape(-1, d).T.astype(np.float32)
+    out = np.empty((2 * N_FREQUENCIES, h * w), np.float32)
+    np.cos(phase, out=out[:N_FREQUENCIES])
+    np.sin(phase, out=out[N_FREQUENCIES:])
+    out *= np.float32(1.0 / np.sqrt(N_FREQUENCIES))
+    return out.reshape(-1, h, w)
 
 
 def _working(view: ImageView) -> tuple[np.ndarray, np.ndarray, float]:
@@ -263,11 +272,17 @@ class OfflineBackend:
         hyps = _hypotheses((s_frame.elongation, t_frame.elongation))
         if not self.reflections:
             hyps = [L for L in hyps if np.linalg.det(L) > 0]
-        scored = [(_agreement(cv2.warpAffine(s_canvas, _about_centre(L), (CANVAS, CANVAS)), t_canvas), L) for L in hyps]
-        best_score, best_L = max(scored, key=lambda x: x[0])
-        A = _about_centre(best_L)
+        scored = []
+        for L in hyps:
+            A = _about_centre(L)
+            scored.append((_agreement(cv2.warpAffine(s_canvas, A, (CANVAS, CANVAS)), t_canvas), A))
+        scored.sort(key=lambda x: -x[0])
         if self.refine:
-            A = _refine(s_canvas, t_canvas, A, best_score)
+            # Coarse moment alignment is a few cells off, enough to garble fine texture, so the leading
+            # hypotheses are refined before they are compared.
+            scored = [_refine(s_canvas, t_canvas, A, score) for score, A in scored[:REFINED_HYPOTHESES]]
+            scored.sort(key=lambda x: -x[0])
+        best_score, A = scored[0]
         # source working pixels → source canvas → (registration A) → target canvas → target working pixels
         to_canvas_t = np.vstack([Mt, [0, 0, 1]])
         s_to_t = np.linalg.inv(to_canvas_t) @ np.vstack([A, [0, 0, 1]]) @ np.vstack([Ms, [0, 0, 1]])
@@ -301,10 +316,9 @@ class OfflineBackend:
             "position": _rff(pos, POSITION_SCALE, self.seed),
             "distance": _rff(signed, DISTANCE_SCALE, self.seed + 1),
             "density": _rff(density, DENSITY_SCALE, self.seed + 2),
-            "colour": _rff(colour.astype(np.float64), COLOUR_SCALE, self.seed + 3),
+            "colour": _rff(colour, COLOUR_SCALE, self.seed + 3),
         }
-        feat = np.concatenate([BLOCK_WEIGHTS[k] * b for k, b in blocks.items()], axis=-1)
-        return feat.transpose(2, 0, 1).astype(np.float32)
+        return np.concatenate([np.float32(BLOCK_WEIGHTS[k]) * b for k, b in blocks.items()], axis=0)
 
 
 def _extent(mask: np.ndarray, frame: ObjectFrame) -> float:
@@ -334,11 +348,11 @@ def _agreement(a: np.ndarray, b: np.ndarray) -> float:
     colour = np.exp(-np.sum((a[..., 1:4] - b[..., 1:4]) ** 2, axis=-1)[both] / 0.02).mean()
     ga, gb = a[..., 4][both], b[..., 4][both]
     edge = float(np.corrcoef(ga, gb)[0, 1]) if ga.std() > 1e-6 and gb.std() > 1e-6 else 0.0
-    return float(iou + 0.25 * colour + 0.25 * max(edge, 0.0))
+    return float(iou + REGISTRATION_COLOUR * colour + REGISTRATION_EDGES * max(edge, 0.0))
 
 
-def _refine(s_canvas: np.ndarray, t_canvas: np.ndarray, A: np.ndarray, score: float) -> np.ndarray:
-    """Affine ECC of the blurred source mask onto the target's, kept only when agreement does not drop.
+def _refine(s_canvas: np.ndarray, t_canvas: np.ndarray, A: np.ndarray, score: float) -> tuple[float, np.ndarray]:
+    """Affine ECC of the blurred source mask onto the target's; returns ``(agreement, map)``, never worse.
 
     ``A`` (2, 3) maps source-canvas cells to target-canvas cells; ECC with the source as template finds the
     map W with source(x) ≈ target(W x), which is the same kind of map.
@@ -349,7 +363,7 @@ def _refine(s_canvas: np.ndarray, t_canvas: np.ndarray, A: np.ndarray, score: fl
     try:
         _, warp = cv2.findTransformECC(src, tgt, A.astype(np.float32), cv2.MOTION_AFFINE, criteria, None, 1)
     except cv2.error:
-        return A
+        return score, A
     refined = warp.astype(np.float64)
     new = _agreement(cv2.warpAffine(s_canvas, refined, (CANVAS, CANVAS)), t_canvas)
-    return refined if new >= score - 1e-3 else A
+    return (new, refined) if new >= score else (score, A)

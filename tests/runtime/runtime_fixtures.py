@@ -97,3 +97,38 @@ def inside_points(mask: np.ndarray, n: int, seed: int) -> np.ndarray:
     v, u = np.nonzero(inner)
     pick = np.random.default_rng(seed).choice(len(u), n, replace=False)
     return np.stack([u[pick], v[pick]], axis=1).astype(np.float64)
+
+
+def sim_view(category: str, seed: int, yaw: float, size: int = 256, pitch_deg: float = 35.0):
+    """A part-labelled object crop rendered by the synthetic world (pipeline.sim).
+
+    Returns ``rgb (H, W, 3)``, ``depth (H, W)`` metres, ``object mask``, ``{part: mask}``; the object is
+    turned by ``yaw`` (radians) about its vertical axis and seen from ``pitch_deg`` above the table.
+    """
+    import pybullet as p
+
+    from membank.camera import Intrinsics
+    from pipeline.sim.objects import build_object
+    from pipeline.sim.render import Camera, render
+
+    client = p.connect(p.DIRECT)
+    try:
+        model = build_object(category, rng=np.random.default_rng(seed))
+        T = np.eye(4)
+        T[:3, :3] = Rotation.from_euler("z", yaw).as_matrix()
+        obj = model.spawn(client, T, fixed=True)
+        plane = p.createCollisionShape(p.GEOM_BOX, halfExtents=[1, 1, 0.01], physicsClientId=client)
+        vis = p.createVisualShape(p.GEOM_BOX, halfExtents=[1, 1, 0.01], rgbaColor=[0.55, 0.5, 0.45, 1],
+                                  physicsClientId=client)
+        p.createMultiBody(0, plane, vis, [0, 0, -0.01], physicsClientId=client)
+        dims = model.dimensions
+        centre = np.array([0.0, 0.0, dims[2] / 2])
+        dist = 1.5 * float(np.linalg.norm(dims))
+        pitch = np.deg2rad(pitch_deg)
+        eye = centre + dist * np.array([0.0, -np.cos(pitch), np.sin(pitch)])
+        K = Intrinsics(size * 1.1, size * 1.1, size / 2 - 0.5, size / 2 - 0.5, size, size)
+        frame = render(client, Camera.look_at(K, eye, centre))
+        parts = {name.split("/", 1)[1]: m for name, m in obj.part_masks(frame.body, frame.link).items()}
+        return frame.rgb, frame.depth, obj.mask(frame.body), parts
+    finally:
+        p.disconnect(client)

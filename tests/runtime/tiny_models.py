@@ -64,7 +64,8 @@ def tiny_stable_diffusion(root: Path) -> Path:
     CLIPTokenizer(str(tok_dir / "vocab.json"), str(tok_dir / "merges.txt"), pad_token="!").save_pretrained(
         root / "tokenizer"
     )
-    CLIPTextModel(CLIPTextConfig(vocab_size=len(vocab), hidden_size=32, intermediate_size=37, num_hidden_layers=1,
-                                 num_attention_heads=4, max_position_embeddings=16)).save_pretrained(root / "text_encoder")
+    text = CLIPTextConfig(vocab_size=len(vocab), hidden_size=32, intermediate_size=37, num_hidden_layers=1,
+                          num_attention_heads=4, max_position_embeddings=16)
+    CLIPTextModel(text).save_pretrained(root / "text_encoder")
     DDIMScheduler(beta_schedule="scaled_linear", beta_start=0.00085, beta_end=0.012).save_pretrained(root / "scheduler")
     return root
