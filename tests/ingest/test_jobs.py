@@ -143,7 +143,8 @@ def test_process_pool_matches_serial(tmp_path):
     assert 0 < s1.io_seconds < s1.worker_seconds
 
 
-def test_sigkill_mid_run_then_rerun_gives_exactly_the_uninterrupted_triplets(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT], ids=["SIGKILL", "Ctrl-C"])
+def test_killed_mid_run_then_rerun_gives_exactly_the_uninterrupted_triplets(tmp_path, sig):
     root = tmp_path / "ds"
     clips = [f"ZY20210800001/H1/C2/N{n:02d}/S100/s01/T1" for n in range(1, 11)]
     _dataset(root, clips)
@@ -159,9 +160,13 @@ def test_sigkill_mid_run_then_rerun_gives_exactly_the_uninterrupted_triplets(tmp
     while time.time() < deadline and len(list(shards.glob("part-*.parquet"))) < 2:
         time.sleep(0.005)
     alive = proc.poll() is None
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
+    proc.send_signal(sig)
+    rc = proc.wait(timeout=60)
     assert alive, "the job finished before it could be killed"
+    if sig == signal.SIGINT:  # Ctrl-C: buffered rows flushed, summary written, exit code 130
+        assert rc == 130
+        run_dir = next((bank / "runs").iterdir())
+        assert json.loads((run_dir / "summary.json").read_text())["interrupted"] is True
     written = list(shards.glob("part-*.parquet"))
     assert 2 <= len(written) < 10
     for shard in written:  # every committed shard is complete, readable Parquet

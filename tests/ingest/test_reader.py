@@ -232,3 +232,28 @@ def test_find_clips_in_both_layouts(tmp_path):
     lst = writer.write_release_list(tmp_path / "release.txt", [CLIP, CLIP, "ZY20210800004/H4/C5/N11/S20/s03/T2"])
     assert lst.read_bytes().count(b"\r\n") == 3
     assert [str(c) for c in paths.read_clip_list(lst)] == [CLIP, "ZY20210800004/H4/C5/N11/S20/s03/T2"]
+
+
+def test_seeking_returns_exactly_the_asked_frames(tmp_path):
+    # each frame shows its own index as the position of a bright column and as its depth
+    n, h, w = 75, 48, 64
+    frames = np.zeros((n, h, w, 3), np.uint8)
+    depth = np.zeros((n, h, w), np.float32)
+    for t in range(n):
+        frames[t, :, (t * 7) % w] = 255
+        depth[t] = 0.5 + t / 1000
+    from membank.camera import Intrinsics
+
+    K = Intrinsics(50, 50, 31.5, 23.5, w, h)
+    writer.write_clip(tmp_path, CLIP, frames, depth, np.zeros((n, h, w), np.uint8), {}, [], K)
+    rgb_path = tmp_path / CLIP / "align_rgb/image.mp4"
+    depth_path = tmp_path / CLIP / "align_depth/depth_video.avi"
+    for wanted in ([0], [74], [3, 40, 41, 70], [60, 2, 33], list(range(0, 75, 5))):
+        got = video.read_video_frames(rgb_path, wanted)
+        assert sorted(got) == sorted(set(wanted))
+        for t, img in got.items():
+            assert int(np.argmax(img[..., 0].mean(axis=0))) == (t * 7) % w, t
+        got_d = video.read_video_frames(depth_path, wanted, "depth")
+        assert {t: int(d[0, 0]) for t, d in got_d.items()} == {t: 500 + t for t in wanted}
+    with pytest.raises(video.VideoError, match="past the end"):
+        video.read_video_frames(rgb_path, [75])

@@ -70,21 +70,30 @@ def read_video_frames(path: Path, frames: Iterable[int], kind: str = "rgb") -> d
         decoder = None
         position = -1  # index of the last decoded frame
         pending = list(wanted)
+        from_start = False  # set when a seek overshot: decode this target from the first frame
         while pending:
             target = pending[0]
-            if decoder is None or target > position + _SEEK_THRESHOLD or target <= position:
-                ts = start_pts + int(round(target / float(rate) / float(tb)))
+            if decoder is None or target > position + _SEEK_THRESHOLD or target <= position or from_start:
+                ts = start_pts if from_start else start_pts + int(round(target / float(rate) / float(tb)))
                 container.seek(max(ts, start_pts), stream=stream, backward=True, any_frame=False)
                 decoder = container.decode(stream)
-                position = -1
+                position, first = -1, True
             try:
                 for frame in decoder:
-                    position = index_of(frame)
+                    previous, position = position, index_of(frame)
                     if position < target:
+                        first = False
                         continue
-                    # position > target only if the stream skipped the wanted frame: take the next one
+                    if position > target and first and not from_start:
+                        # the seek landed past the wanted frame (imprecise index): start over from frame 0
+                        from_start = True
+                        break
+                    if position > target and previous >= 0 and previous < target:
+                        raise VideoError(f"{path}: frame {target} is missing from the stream "
+                                         f"(frames {previous} and {position} are adjacent)")
                     out[target] = _to_array(frame, kind, path)
                     pending.pop(0)
+                    from_start = False
                     break
                 else:
                     raise VideoError(
