@@ -12,8 +12,8 @@ Grasp → Pickup → carry …, see :func:`membank.ingest.hoi4d.actions.interact
 2. **Contact points** (about ``num_contact_points``, like Robo-ABC's items): the fingertips (``kps2D``)
    within a finger radius of the object, then farthest-point samples of the hand–object
    overlap, seeded by those fingertips.
-3. **Unoccluded source frame** ``t_0``: the latest frame before ``t_c`` where no hand pixel (either hand)
-   lies inside the object's box (plus a small margin).
+3. **Unoccluded source frame** ``t_0``: the latest frame before ``t_c`` (at most ``max_lookback`` back)
+   where no hand pixel (either hand) lies inside the object's box (plus a small margin).
 4. **Carry the points** from ``t_c`` to ``t_0``: lift each with the *object's* depth around it (the pixel
    itself is usually the hand, a finger's thickness in front), move it with the per-frame object pose
    when the category is rigid and both frames have exactly one ``objpose`` entry (the object may have
@@ -123,7 +123,6 @@ def mine_clip(clip: Hoi4dClip, options: MiningOptions, source: str = "hoi4d", ru
     warnings: list[str] = []
     with stage("open"):
         category = clip.category
-        num_frames = clip.num_frames
         K = clip.intrinsics
     with stage("events"):
         windows = actions.interaction_windows(clip.events())
@@ -149,8 +148,7 @@ def mine_clip(clip: Hoi4dClip, options: MiningOptions, source: str = "hoi4d", ru
                 warnings.append(f"clip {clip.id}: no {side}-hand contact in window '{window.event}' "
                                 f"[{window.start}, {window.end})")
                 continue
-            row = _mine_window(clip, side, category, window, found, K, num_frames, options, source, run_id,
-                               warnings)
+            row = _mine_window(clip, side, category, window, found, K, options, source, run_id, warnings)
             if row is not None:
                 rows.append(row)
     return MinedClip(rows, warnings)
@@ -217,7 +215,7 @@ def _hand_mask(idx: np.ndarray, hand_index: int, kps2d: np.ndarray, pad: float) 
     return mask & keep
 
 
-def _mine_window(clip, side, category, window, contact: _Contact, K, num_frames, opt, source, run_id, warnings):
+def _mine_window(clip, side, category, window, contact: _Contact, K, opt, source, run_id, warnings):
     import cv2
 
     t_c = contact.frame
