@@ -67,3 +67,29 @@ def test_clip_id_parsing(tmp_path):
     bad.write_bytes(b"ZY20210800001/H1/C1/N19/S100/s02/T1\r\nnonsense\r\n")
     with pytest.raises(ValueError, match=r"list.txt:2"):
         read_clip_list(bad)
+
+
+def test_a_built_wheel_carries_the_tables(tmp_path):
+    import shutil
+    import zipfile
+
+    repo = Path(__file__).resolve().parents[2]
+    src = tmp_path / "src"
+    ignore = shutil.ignore_patterns("__pycache__", "*.pyc")
+    for name in ("membank", "pipeline"):
+        shutil.copytree(repo / name, src / name, ignore=ignore)
+    for name in ("pyproject.toml", "README.md"):
+        shutil.copy(repo / name, src / name)
+    out = subprocess.run([sys.executable, "-m", "pip", "wheel", str(src), "--no-deps", "--no-build-isolation", "-q",
+                          "-w", str(tmp_path / "dist")], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    wheel = next((tmp_path / "dist").glob("membank-*.whl"))
+    site = tmp_path / "site"
+    zipfile.ZipFile(wheel).extractall(site)  # a pure-Python wheel installs by unpacking
+    code = ("import membank.ingest.hoi4d.definitions as d; print(d.__file__); "
+            "print(len(d.categories()), d.category('C8').left_hand_index)")
+    run = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=60,
+                         env={"PYTHONPATH": str(site), "PATH": "/usr/bin:/bin"})
+    assert run.returncode == 0, run.stderr
+    where, counts = run.stdout.splitlines()
+    assert where.startswith(str(site)) and counts == "20 6"
