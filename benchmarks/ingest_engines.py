@@ -5,14 +5,14 @@ ingests the same clips into a fresh bank with each engine and prints one line pe
 
 - ``local ×1``: in-process (the serial engine, the baseline);
 - ``local ×2``: two worker processes (the process-pool engine);
-- ``ray ×1`` / ``ray ×2``: Ray tasks on a local 2-CPU cluster, at most 1 / 2 clips in flight. The cluster is
-  started once; its startup is printed on its own line, and the ray rows are the job alone.
+- ``ray ×1`` / ``ray ×2``: Ray tasks on a fresh local 2-CPU cluster, at most 1 / 2 clips in flight. The
+  cluster's startup is its own column; the run columns are the job alone.
 
 Every run must produce the same triplets (checked), so the figures compare like with like. The last
 column is the mean time a clip took inside its worker (reading + mining): the rest of a row's seconds is
 engine overhead (process start, imports on fresh workers, result transfer) and waiting.
 
-    .venv/bin/python benchmarks/ingest_engines.py [--clips 16] [--width 640] [--frames 60] [--repeats 1]
+    .venv/bin/python benchmarks/ingest_engines.py [--clips 16] [--width 640] [--frames 60] [--repeats 2]
 """
 
 from __future__ import annotations
@@ -56,7 +56,7 @@ def main() -> None:
     ap.add_argument("--clips", type=int, default=16)
     ap.add_argument("--width", type=int, default=640, help="frame width (height = 3/4 of it)")
     ap.add_argument("--frames", type=int, default=60)
-    ap.add_argument("--repeats", type=int, default=1, help="runs per configuration (best is reported)")
+    ap.add_argument("--repeats", type=int, default=2, help="runs per configuration (first and best are reported)")
     args = ap.parse_args()
     for key, value in {"RAY_USAGE_STATS_ENABLED": "0", "RAY_AUTH_MODE": "disabled"}.items():
         os.environ.setdefault(key, value)
@@ -74,36 +74,43 @@ def main() -> None:
         from membank.ingest.ray_engine import RayEngine
 
         configs = [("local", 1), ("local", 2), ("ray", 1), ("ray", 2)]
-        results: dict[tuple[str, int], tuple[float, jobs.RunSummary]] = {}
+        # (first run, best run, summary of the best, cluster startup)
+        results: dict[tuple[str, int], tuple[float, float, jobs.RunSummary, float]] = {}
         reference: list[str] | None = None
         for name, workers in configs:
-            if name == "ray" and not ray.is_initialized():
+            startup = 0.0
+            if name == "ray":  # a fresh cluster per row: its first run starts cold, as a real job does
                 t0 = time.perf_counter()
                 ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
                 startup = time.perf_counter() - t0
-            best = None
+            runs = []
             for _ in range(args.repeats):
                 engine = RayEngine(workers=workers) if name == "ray" else jobs.make_engine(workers)
                 seconds, summary, ids = run_once(root, bank, engine)
                 reference = reference or ids
                 if ids != reference:
                     raise SystemExit(f"{name} ×{workers} produced different triplets than the first run")
-                if best is None or seconds < best[0]:
-                    best = (seconds, summary)
-            results[(name, workers)] = best
-        ray.shutdown()
+                runs.append((seconds, summary))
+            if name == "ray":
+                ray.shutdown()
+            best = min(runs, key=lambda r: r[0])
+            results[(name, workers)] = (runs[0][0], best[0], best[1], startup)
 
         base = results[("local", 1)][0]
-        print(f"ray local cluster startup (2 CPUs): {startup:.1f} s (paid once per job, not in the rows below)")
-        print(f"{'engine':<10} {'workers':>7} {'seconds':>8} {'clips/s':>8} {'vs local×1':>11} {'triplets':>9} "
-              f"{'s/clip in worker':>17}")
-        for (name, workers), (seconds, summary) in results.items():
-            print(f"{name:<10} {workers:>7} {seconds:>8.2f} {summary.clips_ok / seconds:>8.2f} "
-                  f"{base / seconds:>10.2f}× {summary.triplets_added:>9} "
-                  f"{summary.worker_seconds / max(summary.clips_total, 1):>17.3f}")
+        print(f"{'engine':<7} {'workers':>7} {'startup s':>9} {'1st run s':>9} {'clips/s':>8} {'vs local×1':>10} "
+              f"{'best s':>7} {'clips/s':>8} {'triplets':>8} {'s/clip in worker':>16}")
+        for (name, workers), (first, best, summary, startup) in results.items():
+            n = summary.clips_ok
+            print(f"{name:<7} {workers:>7} {startup:>9.1f} {first:>9.2f} {n / first:>8.2f} {base / first:>9.2f}× "
+                  f"{best:>7.2f} {n / best:>8.2f} {summary.triplets_added:>8} "
+                  f"{summary.worker_seconds / max(summary.clips_total, 1):>16.3f}")
+        print("startup: starting the local Ray cluster (ray.init), once per job; not in the run columns. 1st run: "
+              "fresh worker processes; best: of --repeats runs (Ray keeps its workers warm between runs, the "
+              "local pool starts new ones each run).")
         for name in ("local", "ray"):
-            s1, s2 = results[(name, 1)][0], results[(name, 2)][0]
-            print(f"{name}: 2 workers are {s1 / s2:.2f}× as fast as 1")
+            f1, f2 = results[(name, 1)][0], results[(name, 2)][0]
+            b1, b2 = results[(name, 1)][1], results[(name, 2)][1]
+            print(f"{name}: 2 workers vs 1: {f1 / f2:.2f}× (1st run), {b1 / b2:.2f}× (best)")
     finally:
         shutil.rmtree(work, ignore_errors=True)
 

@@ -14,8 +14,14 @@ Failures:
   clip: Ray reruns the task on another worker up to ``retries`` times. Nothing of the dead attempt reached
   the bank, because only the driver writes; a retry that produces rows the bank already has (it cannot,
   but a resumed run can) is deduplicated by triplet_id;
-- after ``retries`` more deaths the clip becomes a failure record with stage ``worker``, and the job
-  goes on.
+- after ``retries`` more deaths the clip becomes a failure record with stage ``worker``
+  (:data:`membank.ingest.jobs.WORKER_STAGE`) and the job goes on; such a clip is not marked done, so
+  resuming the run retries it.
+
+Why a worker hands back a result object instead of writing a shard file for the driver to commit: the
+driver must read the rows anyway to skip triplet ids the bank already has, so a file would add one write and
+one read-back per clip and would need write access to the bank on every node. A clip's result is small
+(its triplets' PNG crops, tens to hundreds of KB), and a dead worker loses only its own clip either way.
 
 Ray is an optional extra (``pip install 'membank[distributed]'``); it is imported when an engine is made.
 """
@@ -138,7 +144,8 @@ class RayEngine:
             try:
                 result = ray.get(ref)
             except (ray.exceptions.WorkerCrashedError, ray.exceptions.NodeDiedError,
-                    ray.exceptions.OutOfMemoryError, ray.exceptions.LocalRayletDiedError) as exc:
+                    ray.exceptions.OutOfMemoryError, ray.exceptions.LocalRayletDiedError,
+                    ray.exceptions.ObjectLostError) as exc:  # the result died with its node, beyond recovery
                 result = self.on_crash(item, exc, self.retries + 1)
             yield result
 
