@@ -338,7 +338,9 @@ BANK_VIEW_SQL = (
     + "), r_split.value AS split FROM triplets AS t "
     + " ".join(_relabel_join(f) for f in (*schema.RELABEL_FIELDS, "split"))
     + " WHERE t.triplet_id NOT IN (SELECT triplet_id FROM (SELECT triplet_id, arg_max(action, time) AS last "
-    "FROM curation WHERE action IN ('flag', 'unflag') GROUP BY triplet_id) WHERE last = 'flag')"
+    "FROM curation WHERE action IN ('flag', 'unflag') GROUP BY triplet_id) WHERE last = 'flag' "
+    # NOT IN over a set holding NULL is never true: a stray null id must not empty the bank
+    "AND triplet_id IS NOT NULL)"
 )
 
 

@@ -134,12 +134,13 @@ def test_bank_view_applies_flags_and_relabels(tmp_path):
                               (ids[2], "relabel", "category", "Cup")]), bank.root / "curation" / "a.parquet")
     pq.write_table(_curation([(ids[1], "unflag", None, None), (ids[2], "relabel", "category", "Bowl")], minute=1),
                    bank.root / "curation" / "b.parquet")
+    pq.write_table(_curation([(None, "flag", None, None)], minute=2), bank.root / "curation" / "c.parquet")
     con = bank.connect()
     rows = dict(con.execute("select triplet_id, category from bank").fetchall())
     assert set(rows) == set(ids[1:])
     assert rows[ids[2]] == "Bowl" and rows[ids[1]] == "Mug"
     assert con.execute("select count(*) from triplets").fetchall() == [(4,)]
-    assert con.execute("select count(*) from curation").fetchall() == [(5,)]
+    assert con.execute("select count(*) from curation").fetchall() == [(6,)]
 
 
 def test_embedding_views(tmp_path):
