@@ -64,6 +64,18 @@ def grasp(
         "runtime's).",
     ),
     top_k: int | None = typer.Option(None, help="Gesture retrieval top-K (default: the runtime's)."),
+    retrieval: str | None = typer.Option(
+        None,
+        help="'gesture' (hierarchical, the paper), 'image' (Robo-ABC style) or 'category' "
+        "(RAM style, needs --category).",
+    ),
+    category: str | None = typer.Option(None, help="Target category for --retrieval category."),
+    where: str | None = typer.Option(None, help="SQL predicate on the bank view, e.g. \"source = 'hoi4d'\"."),
+    weights: list[str] | None = typer.Option(
+        None,
+        help="Local model weights as BACKEND=DIR (repeatable), e.g. clip=/models/clip; nothing is downloaded.",
+    ),
+    device: str | None = typer.Option(None, help="Torch device for model backends (default cpu)."),
     roi_size: int | None = typer.Option(
         None,
         help="Side of the target ROI in pixels (default: 0.3 m at the target's depth).",
@@ -81,10 +93,18 @@ def grasp(
     """
     from pipeline.grasp_run import GraspRunOptions, run_grasp
 
+    pairs = []
+    for item in weights or []:
+        name, sep, folder = item.partition("=")
+        if not sep or not name or not folder:
+            typer.echo(f"error: --weights takes BACKEND=DIR, got {item!r}", err=True)
+            raise typer.Exit(code=2)
+        pairs.append((name, folder))
     options = GraspRunOptions(
         bank=bank, color=color, depth=depth, intrinsics=intrinsics, pointing=pointing, gesture=gesture,
         pointing_depth=pointing_depth, gesture_depth=gesture_depth, depth_scale=depth_scale, T_base_cam=T_base_cam,
         detector=detector, hand_side=hand_side, backend=backend, candidates=candidates, top_k=top_k,
+        retrieval=retrieval, category=category, where=where, weights=pairs, device=device,
         roi_size=roi_size, epsilon=epsilon, out=out, rrd=rrd,
     )
     try:
