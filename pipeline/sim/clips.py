@@ -407,28 +407,36 @@ def _beta(human: str) -> np.ndarray:
 # --- rendering ----------------------------------------------------------------------------------------
 
 
-def render_clip(spec: ClipSpec) -> RenderedClip:
-    """Render one clip in a private PyBullet client (DIRECT, CPU)."""
+def render_clip(spec: ClipSpec, merge_backdrop: bool = True) -> RenderedClip:
+    """Render one clip in a private PyBullet client (DIRECT, CPU).
+
+    ``merge_backdrop=False`` draws the room in every frame instead of z-merging one render of it (the
+    same pictures, about 3× slower; kept as the benchmark's baseline).
+    """
     client = p.connect(p.DIRECT)
     try:
-        return _render(spec, client)
+        return _render(spec, client, merge_backdrop)
     finally:
         p.disconnect(client)
 
 
-def _render(spec: ClipSpec, client: int) -> RenderedClip:
+def _render(spec: ClipSpec, client: int, merge_backdrop: bool) -> RenderedClip:
     rng = np.random.default_rng(spec.seed)
     info = category(spec.category)
     model = build_object(spec.category, rng)
     room = _add_room(client, rng)
     obj: SpawnedObject = model.spawn(client)
     camera = _camera(model, (spec.width, spec.height), rng)
-    backdrop = _render_room(client, room, camera)
+    backdrop = _render_room(client, room, camera) if merge_backdrop else None
     K = camera.intrinsics
     T_cam_world = camera.T_cam_world
     hand = HandModel(size=float(rng.uniform(0.9, 1.08)))
     skin = (*SKIN_TONES[int(rng.integers(len(SKIN_TONES)))], 1.0)
     rig = HandRig(client, hand, spec.side, rgba=skin)
+    if backdrop is None:
+        room_poses = [p.getBasePositionAndOrientation(b, physicsClientId=client) for b in room]
+        for body in room:
+            p.resetBasePositionAndOrientation(body, [0.0, 0.0, -30.0], [0, 0, 0, 1], physicsClientId=client)
     grasp = _choose_grasp(model, obj, rig, spec.side, camera, rng)
     T_world_obj0 = grasp.object_pose
 
@@ -445,6 +453,9 @@ def _render(spec: ClipSpec, client: int) -> RenderedClip:
     bounds = _phase_bounds(spec.frames)
     contact_frame = bounds[1][1]
 
+    if backdrop is None:
+        for body, (pos, quat) in zip(room, room_poses, strict=True):
+            p.resetBasePositionAndOrientation(body, pos, quat, physicsClientId=client)
     T, H, W = spec.frames, K.height, K.width
     frames = np.zeros((T, H, W, 3), np.uint8)
     depth = np.zeros((T, H, W), np.float32)
@@ -463,7 +474,7 @@ def _render(spec: ClipSpec, client: int) -> RenderedClip:
         obj.set_pose(T_world_obj)
         kp_world = hand.keypoints(art, wrist, spec.side)
         rig.set_keypoints(kp_world)
-        frame = composite(render(client, camera), backdrop)
+        frame = render(client, camera) if backdrop is None else composite(render(client, camera), backdrop)
         frames[t], depth[t] = frame.rgb, frame.depth
         on_obj = frame.body == obj.body_id
         for link, index in palette.items():
