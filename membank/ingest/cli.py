@@ -145,6 +145,8 @@ def ingest_hoi4d(
     typer.echo(summary.line())
     if summary.clips_failed:
         typer.echo(f"failures: {run_loc / jobs.FAILURES_FILE}", err=True)
+    if summary.warnings:
+        typer.echo(f"warnings (skipped frames, windows without contact): {run_loc / jobs.WARNINGS_FILE}", err=True)
     if summary.interrupted:
         raise typer.Exit(130)
     if summary.clips_failed:

@@ -248,13 +248,14 @@ class RunSummary:
     seconds: float = 0.0
     io_seconds: float = 0.0
     worker_seconds: float = 0.0
+    warnings: int = 0
     interrupted: bool = False
 
     def line(self) -> str:
         return (
             f"run {self.run_id}: {self.clips_ok} ok, {self.clips_empty} without triplets, {self.clips_failed} failed, "
             f"{self.clips_skipped} skipped (done before); {self.triplets_added} triplets added "
-            f"({self.triplets_duplicate} already in the bank); {self.seconds:.1f} s"
+            f"({self.triplets_duplicate} already in the bank); {self.warnings} warnings; {self.seconds:.1f} s"
             + (" — INTERRUPTED, run again to resume" if self.interrupted else "")
         )
 
@@ -331,6 +332,7 @@ def run_ingest(
         for result in engine.map_unordered(partial(process_clip, options=options), specs):
             summary.worker_seconds += result.seconds
             summary.io_seconds += result.io_seconds
+            summary.warnings += len(result.warnings)
             if result.warnings:
                 _append_jsonl(run_dir / WARNINGS_FILE, [{"clip": result.clip, "warning": w} for w in result.warnings])
             if result.failure is not None:
