@@ -39,8 +39,15 @@ def grasp(
         ..., "--gesture",
         help="Grasp gesture: a keypoints .json, or an image to run the detector on.",
     ),
-    pointing_depth: Path | None = typer.Option(None, help="Depth for the pointing image (default: the scene depth)."),
-    gesture_depth: Path | None = typer.Option(None, help="Depth for the gesture image (default: the scene depth)."),
+    pointing_depth: Path | None = typer.Option(
+        None,
+        help="Depth captured with the pointing image or file (default: the scene depth, right when the hand "
+        "is in the scene capture).",
+    ),
+    gesture_depth: Path | None = typer.Option(
+        None,
+        help="Depth captured with the gesture image or file (default: the scene depth).",
+    ),
     depth_scale: float | None = typer.Option(
         None,
         help="Depth sensor units per metre (default 1000 for 16-bit PNG, 1 for float .npy).",

@@ -34,6 +34,9 @@ class LiftConfig:
             depth is not the hand's.
         surface_offset: added to measured depths (a joint lies about a finger radius behind the skin the
             camera sees; 0 keeps the paper's plain read-out).
+        max_rescale: the shape is metric, so PnP already places it at roughly the right depth; a depth
+            agreement that needs scaling it by more than this factor (either way) means the readings are
+            not of the hand (e.g. the depth image was taken without it) and the posed shape is kept.
     """
 
     window: int = 2
@@ -41,6 +44,7 @@ class LiftConfig:
     agreement: float = 0.02
     max_hand_depth_spread: float = 0.12
     surface_offset: float = 0.0
+    max_rescale: float = 1.6
 
 
 @dataclass
@@ -126,6 +130,8 @@ def lift_keypoints(
     if posed is None:
         raise ValueError("cannot pose the hand's relative 3D shape against its 2D keypoints (PnP failed)")
     scale, measured = _consensus_scale(readings, has, posed[:, 2], config.agreement)
+    if not 1.0 / config.max_rescale <= scale <= config.max_rescale:
+        scale, measured = 1.0, np.zeros(NUM_JOINTS, dtype=bool)
     kp = scale * posed
     kp[measured] = intrinsics.deproject(uv[measured], readings[measured])
     return LiftedHand(keypoints_3d=kp, measured=measured, readings=readings)

@@ -114,6 +114,15 @@ def test_shape_alone_places_the_hand_when_there_is_no_depth():
     assert np.abs(lifted.keypoints_3d - kp).max() < 1e-6
 
 
+def test_depth_without_the_hand_keeps_the_posed_shape():
+    # The depth image shows only the table 0.9 m away (captured without the hand).
+    kp = _hand()
+    table = np.full((240, 320), 0.9, np.float32)
+    lifted = lift_keypoints(INTRINSICS.project(kp), table, INTRINSICS, kp - kp.mean(0))
+    assert not lifted.measured.any()
+    assert np.abs(lifted.keypoints_3d - kp).max() < 1e-6
+
+
 def test_no_depth_and_no_shape_is_an_error():
     uv = INTRINSICS.project(_hand())
     with pytest.raises(ValueError, match="depth reading"):
