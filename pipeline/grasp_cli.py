@@ -63,17 +63,16 @@ def grasp(
     ),
     backend: str | None = typer.Option(
         None,
-        help="Feature backend for retrieval and transfer (default: the runtime's offline one).",
+        help="Feature backend for retrieval and transfer: offline (default, weight-free), clip, dift, dinov2.",
     ),
     candidates: bool | None = typer.Option(
         None, "--candidates/--direct",
-        help="Choose among generated grasp candidates, or pose the grasp directly from C^T and R_h (default: the "
-        "runtime's).",
+        help="Choose among generated grasp candidates (default), or pose the grasp directly from C^T and R_h.",
     ),
-    top_k: int | None = typer.Option(None, help="Gesture retrieval top-K (default: the runtime's)."),
+    top_k: int | None = typer.Option(None, help="Gesture retrieval top-K (default 5)."),
     retrieval: str | None = typer.Option(
         None,
-        help="'gesture' (hierarchical, the paper), 'image' (Robo-ABC style) or 'category' "
+        help="'gesture' (default: hierarchical, the paper), 'image' (Robo-ABC style) or 'category' "
         "(RAM style, needs --category).",
     ),
     category: str | None = typer.Option(None, help="Target category for --retrieval category."),
