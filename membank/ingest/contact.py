@@ -90,6 +90,10 @@ class MiningOptions:
     mano_dir: Path | None = None  # MANO_RIGHT/LEFT model folder: 3-D joints by forward kinematics
 
 
+# Stages whose failure means the clip's files are bad (every window would fail the same way).
+CLIP_FATAL_STAGES = frozenset({"open", "events", "hands", "decode"})
+
+
 class StageError(Exception):
     """A failure of one stage of mining a clip (stage name + message naming the file)."""
 
@@ -142,13 +146,21 @@ def mine_clip(clip: Hoi4dClip, options: MiningOptions, source: str = "hoi4d", ru
             continue
         pickle_frames = set(clip.hand_frames(side))
         for window in windows:
-            with stage("contact"):
-                found = _find_contact(clip, side, hand_index, category, window, pickle_frames, options, warnings)
-            if found is None:
-                warnings.append(f"clip {clip.id}: no {side}-hand contact in window '{window.event}' "
-                                f"[{window.start}, {window.end})")
+            where = f"{side}-hand window '{window.event}' [{window.start}, {window.end})"
+            try:
+                with stage("contact"):
+                    found = _find_contact(clip, side, hand_index, category, window, pickle_frames, options,
+                                          warnings)
+                if found is None:
+                    warnings.append(f"clip {clip.id}: no contact in the {where}")
+                    continue
+                row = _mine_window(clip, side, category, window, found, K, options, source, run_id, warnings)
+            except StageError as exc:
+                if exc.stage in CLIP_FATAL_STAGES:
+                    raise
+                # one bad window (degenerate keypoints, no depth on the hand, …) costs only that window
+                warnings.append(f"clip {clip.id}: skipped the {where}: {exc}")
                 continue
-            row = _mine_window(clip, side, category, window, found, K, options, source, run_id, warnings)
             if row is not None:
                 rows.append(row)
     return MinedClip(rows, warnings)

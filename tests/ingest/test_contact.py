@@ -137,7 +137,7 @@ def test_no_contact_and_no_unoccluded_frame_are_warnings(tmp_path):
                       [writer.Event("Reachout", 0, 5), writer.Event("Grasp", 5, 9), writer.Event("rest", 9, 30)],
                       c.intrinsics)
     rows, warnings = _mine(tmp_path / "early")
-    assert rows == [] and any("no right-hand contact" in w for w in warnings)
+    assert rows == [] and any("no contact in the right-hand window 'Grasp'" in w for w in warnings)
     rows, warnings = _mine(tmp_path, max_lookback=0)
     assert rows == [] and any("no unoccluded frame" in w for w in warnings)
 
@@ -179,3 +179,15 @@ def test_moved_rigid_object_is_followed_through_objpose(tmp_path):
         truth = c.contact_pixels(rows[0]["source_frame"])
         errors[name] = np.linalg.norm(src[:, None] - truth[None], axis=-1).min(axis=1).max()
     assert errors["with"] < 3.0 < errors["without"]
+
+
+def test_a_window_that_cannot_be_mined_is_a_warning_not_a_failure(tmp_path):
+    from membank.ingest.hoi4d import writer
+
+    c = drawn.draw_clip()
+    depth = c.depth.copy()
+    depth[c.masks == 2] = 0.0  # no depth reading anywhere on the hand: its joints cannot be lifted
+    writer.write_clip(tmp_path, CLIP, c.frames, depth, c.masks, c.hands, c.events, c.intrinsics)
+    rows, warnings = _mine(tmp_path)
+    assert rows == []
+    assert any("skipped the right-hand window 'Grasp'" in w and "no depth readings on the hand" in w for w in warnings)
