@@ -560,7 +560,7 @@ def _hammer(q):
     head = [box((L, 0, s / 2), (s / 2, hl / 2, s / 2))]
     handle = [cylinder((L / 2, 0, z), r, L, axis=(1, 0, 0))]
     grasps = [
-        GraspTarget("handle", "power", site_frame((0.3 * L, 0, z), _DOWN, (1, 0, 0)), r, (0, 0), (-0.5, 0.5), 1.0),
+        GraspTarget("handle", "power", site_frame((0.7 * L, 0, z), _DOWN, (1, 0, 0)), r, (0, 0), (-0.5, 0.5), 1.0),
         GraspTarget("head", "power", site_frame((L, 0, s / 2), _DOWN, (0, 1, 0)), s / 2, (0, 0), (-0.4, 0.4), 0.4),
     ]
     return {"head": head, "handle": handle}, grasps
@@ -573,7 +573,10 @@ def _pan(q):
     handle = [capsule(a, b, 0.011)]
     axis = (b - a) / np.linalg.norm(b - a)
     grasps = [
-        GraspTarget("handle", "power", site_frame(a + 0.65 * (b - a), _DOWN, axis), 0.011, (0, 0), (-0.4, 0.4), 1.0)
+        GraspTarget("handle", "power", site_frame(a + 0.45 * (b - a), _DOWN, axis), 0.011, (0, 0), (-0.4, 0.4), 1.0),
+        GraspTarget(
+            "body", "pinch_pad", site_frame((-R, 0, H - 0.006), _DOWN, (1, 0, 0)), 0.005, (-1.2, 1.2), (0, 0.3), 0.4
+        ),
     ]
     return {"body": body, "handle": handle}, grasps
 
