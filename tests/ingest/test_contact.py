@@ -191,3 +191,22 @@ def test_a_window_that_cannot_be_mined_is_a_warning_not_a_failure(tmp_path):
     rows, warnings = _mine(tmp_path)
     assert rows == []
     assert any("skipped the right-hand window 'Grasp'" in w and "no depth readings on the hand" in w for w in warnings)
+
+
+def test_both_hands_of_one_clip_give_one_triplet_each(tmp_path):
+    clip = "ZY20210800001/H1/C20/N01/S100/s01/T1"  # Chair: right hand 2, left hand 3
+    c = write_drawn(tmp_path, clip=clip, draw=dict(two_hands=True, width=192, height=120))
+    assert (c.masks[c.contact_frame] == 2).any() and (c.masks[c.contact_frame] == 3).any()
+    rows, warnings = _mine(tmp_path, clip, crop_size=0)
+    assert sorted(r["hand_side"] for r in rows) == ["left", "right"], warnings
+    for row in rows:
+        side = row["hand_side"]
+        assert np.array_equal(row["keypoints_2d"], c.hands[side][row["contact_frame"]]["kps2D"])
+        src = _to_source_px(row)
+        truth = c.contact_pixels(row["source_frame"], side)
+        assert np.linalg.norm(src[:, None] - truth[None], axis=-1).min(axis=1).max() < 3.0, side
+        assert np.allclose(row["gesture"], hand.canonicalize(row["keypoints_3d"], side), atol=1e-6)
+    # the same hand shape, mirrored: the canonical gestures of the two hands agree
+    g = {r["hand_side"]: np.asarray(r["gesture"]).reshape(21, 3) for r in rows}
+    visible = [0, 1, 2, 3, 4, 5, 6, 7, 8]
+    assert np.abs(g["left"][visible] - g["right"][visible]).max() < 0.05

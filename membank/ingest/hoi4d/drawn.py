@@ -1,9 +1,10 @@
 """Simple drawn HOI4D scenes with a known contact, for tests and benchmarks (no renderer needed).
 
 A right (or left) hand reaches from the left and touches the left face of a box-shaped object with its
-thumb and index tips at a known frame. Everything is drawn with exact geometry in a static world seen by
-a camera that may translate, so the truth is known: per-frame 3-D joints, their projections (the pickle's
-``kps2D``), palette masks, depth in metres, and the contact pixels.
+thumb and index tips at a known frame (optionally a left hand also reaches from the right). Everything
+is drawn with exact geometry in a static world seen by a camera that may translate, so the truth is
+known: per-frame 3-D joints, their projections (the pickle's ``kps2D``), palette masks, depth in metres,
+and the contact pixels.
 
 The hand skin is drawn :data:`SKIN_OFFSET` in front of the joints (joints lie inside the fingers), the
 fingers other than thumb and index wrap *behind* the object (their pixels show the object, so their
@@ -42,12 +43,13 @@ class DrawnClip:
     contact_world: np.ndarray  # (5, 3) fingertips at contact (thumb … pinky), world frame
     side: str = "right"
     object_box_world: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)  # x0, y0, x1, y1 at OBJECT_DEPTH
+    truth: dict | None = None  # side -> (joints_cam (T, 21, 3), contact_world (5, 3)), every hand drawn
 
-    def contact_pixels(self, frame: int) -> np.ndarray:
-        """``(5, 2)`` px where the contact points appear in ``frame`` (static object, moving camera)."""
+    def contact_pixels(self, frame: int, side: str | None = None) -> np.ndarray:
+        """``(5, 2)`` px where the ``side`` hand's contact points appear in ``frame`` (static object)."""
+        world = self.contact_world if side is None or self.truth is None else self.truth[side][1]
         T = np.linalg.inv(self.camera_poses[frame])
-        cam = self.contact_world @ T[:3, :3].T + T[:3, 3]
-        return self.intrinsics.project(cam)
+        return self.intrinsics.project(world @ T[:3, :3].T + T[:3, 3])
 
 
 def _hand_template(side: str) -> np.ndarray:
@@ -85,6 +87,7 @@ def draw_clip(
     lazy: bool = False,
     events: list[Event] | None = None,
     approach: float = 0.8,
+    two_hands: bool = False,
 ) -> DrawnClip:
     """Draw a clip.
 
@@ -95,20 +98,25 @@ def draw_clip(
             clips: the writer then holds one frame at a time); otherwise arrays.
         events: default Reachout → Grasp (from 2 frames before contact) → Pickup.
         approach: metres the hand travels (linearly, from frame 0) to reach the object at ``contact_frame``.
+        two_hands: a right hand from the left and a left hand from the right (palette index 3, as in C20
+            Chair), both touching at ``contact_frame``; ``side`` is then ignored.
     """
-    scene = _Scene(width, height, num_frames, contact_frame, side, camera_shift, seed, approach)
+    reaches = [("right", "left"), ("left", "right")] if two_hands else [(side, "left")]
+    scene = _Scene(width, height, num_frames, contact_frame, reaches, camera_shift, seed, approach)
     rng = np.random.default_rng(seed + 1)
-    hands: dict[int, dict] = {}
-    for t in range(num_frames):
-        uv = scene.K.project(scene.joints_cam[t])
-        in_view = ((uv >= 0) & (uv < (width, height))).all()
-        if (pickle_frames is None and in_view) or (pickle_frames is not None and t in pickle_frames):
-            hands[t] = {
-                "poseCoeff": rng.normal(0, 0.2, 48).astype(np.float32),
-                "beta": np.zeros(10, np.float32),
-                "trans": scene.joints_cam[t, hand.WRIST].astype(np.float32),
-                "kps2D": uv.astype(np.float32),
-            }
+    hands: dict[str, dict[int, dict]] = {}
+    for path in scene.hands:
+        per_frame = hands.setdefault(path.side, {})
+        for t in range(num_frames):
+            uv = scene.K.project(path.joints_cam[t])
+            in_view = ((uv >= 0) & (uv < (width, height))).all()
+            if (pickle_frames is None and in_view) or (pickle_frames is not None and t in pickle_frames):
+                per_frame[t] = {
+                    "poseCoeff": rng.normal(0, 0.2, 48).astype(np.float32),
+                    "beta": np.zeros(10, np.float32),
+                    "trans": path.joints_cam[t, hand.WRIST].astype(np.float32),
+                    "kps2D": uv.astype(np.float32),
+                }
     if events is None:
         events = [
             Event("Reachout", 0, contact_frame - 2),
@@ -120,39 +128,51 @@ def draw_clip(
     else:
         rendered = [scene.render(t) for t in range(num_frames)]
         frames, depth, masks = (np.stack([r[i] for r in rendered]) for i in range(3))
-    contact_world = scene.joints_world[contact_frame, list(hand.FINGERTIPS)].copy()
-    return DrawnClip(frames, depth, masks, {side: hands}, events, scene.K, scene.poses, scene.joints_cam,
-                     contact_frame, contact_world, side, scene.box)
+    truth = {p.side: (p.joints_cam, p.joints_world[contact_frame, list(hand.FINGERTIPS)].copy()) for p in scene.hands}
+    first = scene.hands[0]
+    return DrawnClip(frames, depth, masks, hands, events, scene.K, scene.poses, first.joints_cam, contact_frame,
+                     truth[first.side][1], first.side, scene.box, truth)
+
+
+@dataclass
+class _HandPath:
+    side: str
+    hand_index: int  # palette index (right 2; left 3, as in C20 Chair)
+    joints_world: np.ndarray  # (T, 21, 3)
+    joints_cam: np.ndarray  # (T, 21, 3)
 
 
 class _Scene:
     """The static world, the camera path and the hand path; :meth:`render` draws one frame."""
 
-    def __init__(self, width, height, num_frames, contact_frame, side, camera_shift, seed, approach):
-        self.width, self.height, self.side = width, height, side
+    def __init__(self, width, height, num_frames, contact_frame, reaches, camera_shift, seed, approach):
+        self.width, self.height = width, height
         self.scale = width / 160.0
         self.K = Intrinsics(150.0 * self.scale, 150.0 * self.scale, width / 2 - 0.5, height / 2 - 0.5, width, height)
         self.box = (0.0, -0.06, 0.12, 0.08)  # world x0, y0, x1, y1 of the box front face at OBJECT_DEPTH
         self.poses = np.tile(np.eye(4), (num_frames, 1, 1))
         self.poses[:, 0, 3] = np.linspace(0.0, camera_shift, num_frames)
-        template = _hand_template(side)
-        # At contact the pinch point sits on the box's left face (x = box x0), mid height, on the front plane;
-        # thumb and index tips touch that face, the other tips wrap behind the box: all five are contacts.
-        pinch_local = np.array([0.11, 0.0, 0.0])
-        contact_offset = np.array([self.box[0], 0.01, OBJECT_DEPTH]) - pinch_local
-        start_offset = contact_offset + np.array([-approach, 0.05, -0.05])
-        a = np.minimum(np.arange(num_frames) / contact_frame, 1.0)[:, None, None]
-        self.joints_world = template + (1 - a) * start_offset + a * contact_offset
         w2c = np.linalg.inv(self.poses)
-        self.joints_cam = np.einsum("tij,tkj->tki", w2c[:, :3, :3], self.joints_world) + w2c[:, None, :3, 3]
-        self.hand_index = 2 if side == "right" else 3  # C20's left-hand index: left-hand clips must be C20
+        a = np.minimum(np.arange(num_frames) / contact_frame, 1.0)[:, None, None]
+        self.hands = []
+        for side, from_side in reaches:
+            template = _hand_template(side)
+            # At contact the pinch point sits on the box's left (right) face, mid height, on the front plane;
+            # thumb and index tips touch that face, the other tips wrap behind the box: all five are contacts.
+            # A hand from the right is the same hand turned 180° about the view axis (chirality kept).
+            sign = 1.0 if from_side == "left" else -1.0
+            template = template * np.array([sign, sign, 1.0])
+            face_x = self.box[0] if from_side == "left" else self.box[2]
+            contact_offset = np.array([face_x, 0.01, OBJECT_DEPTH]) - np.array([0.11 * sign, 0.0, 0.0])
+            start_offset = contact_offset + np.array([-approach * sign, 0.05, -0.05])
+            joints_world = template + (1 - a) * start_offset + a * contact_offset
+            joints_cam = np.einsum("tij,tkj->tki", w2c[:, :3, :3], joints_world) + w2c[:, None, :3, 3]
+            self.hands.append(_HandPath(side, 2 if side == "right" else 3, joints_world, joints_cam))
         self.texture = np.random.default_rng(seed).integers(0, 40, (height, width, 1), dtype=np.uint8)
         self.cache: dict[int, tuple] = {}  # the last rendered frame, for the lazy channels
 
     def render(self, t: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(H, W, 3)`` uint8 RGB, ``(H, W)`` float32 depth m, ``(H, W)`` uint8 palette mask of frame ``t``."""
-        import cv2
-
         h, w = self.height, self.width
         w2c = np.linalg.inv(self.poses[t])
         img = np.empty((h, w, 3), np.uint8)
@@ -166,10 +186,24 @@ class _Scene:
         obj = (slice(max(round(y0), 0), max(round(y1), 0)), slice(max(round(x0), 0), max(round(x1), 0)))
         img[obj], d[obj], m[obj] = (200, 40, 40), OBJECT_DEPTH, 1
 
-        jc = self.joints_cam[t]
+        hand_depth = np.zeros((h, w), np.float32)  # 0 = no hand
+        hand_label = np.zeros((h, w), np.uint8)
+        for path in self.hands:
+            self._draw_hand(path.joints_cam[t], path.hand_index, m, d, hand_depth, hand_label)
+        hs = hand_depth > 0
+        img[hs] = (225, 180, 150)
+        d[hs] = hand_depth[hs]
+        m[hs] = hand_label[hs]
+        return img, d, m
+
+    def _draw_hand(self, jc, hand_index, m, d, hand_depth, hand_label) -> None:
+        """Z-buffer one hand (capsule bones + palm) into ``hand_depth``/``hand_label``; hidden by the box."""
+        import cv2
+
+        h, w = self.height, self.width
         uv = self.K.project(jc)
         radius = max(1, round(3 * self.scale))
-        hand_depth = np.zeros((h, w), np.float32)  # 0 = no hand
+        own = np.zeros((h, w), np.float32)
         for parent, child in hand.BONES:
             p0, p1 = uv[parent], uv[child]
             xa = int(max(min(p0[0], p1[0]) - radius - 1, 0))
@@ -185,18 +219,16 @@ class _Scene:
             roi = (slice(ya, yb), slice(xa, xb))
             # a bone behind the object surface is hidden where the object is
             visible = layer.astype(bool) & ~((m[roi] == 1) & (z > d[roi]))
-            hd = hand_depth[roi]
-            hd[visible] = np.where(hd[visible] > 0, np.minimum(hd[visible], z), z)
+            od = own[roi]
+            od[visible] = np.where(od[visible] > 0, np.minimum(od[visible], z), z)
         palm = uv[[hand.WRIST, hand.INDEX_MCP, hand.MIDDLE_MCP, hand.RING_MCP, hand.PINKY_MCP]]
         palm_layer = np.zeros((h, w), np.uint8)
         cv2.fillPoly(palm_layer, [np.round(palm).astype(np.int32)], 1)
-        palm_sel = palm_layer.astype(bool) & (hand_depth == 0)
-        hand_depth[palm_sel] = float(jc[[0, 5, 9, 13, 17], 2].mean()) - SKIN_OFFSET
-        hs = hand_depth > 0
-        img[hs] = (225, 180, 150)
-        d[hs] = hand_depth[hs]
-        m[hs] = self.hand_index
-        return img, d, m
+        palm_sel = palm_layer.astype(bool) & (own == 0)
+        own[palm_sel] = float(jc[[0, 5, 9, 13, 17], 2].mean()) - SKIN_OFFSET
+        nearer = (own > 0) & ((hand_depth == 0) | (own < hand_depth))
+        hand_depth[nearer] = own[nearer]
+        hand_label[nearer] = hand_index
 
 
 class _LazyChannel:
