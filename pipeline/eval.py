@@ -52,6 +52,7 @@ class Method:
             'category' (category filter then image, RAM), 'random' (random point in the pointed region), or
             'oracle' (the true target point and intended orientation).
         backend: feature backend; None = the run's default.
+        tta, fuse: transfer options (Robo-ABC: 8-way test-time augmentation, points averaged).
     """
 
     name: str
@@ -64,6 +65,8 @@ class Method:
     generator: bool = True
     retrieval: str = "gesture"
     backend: str | None = None
+    tta: bool = False
+    fuse: str | None = None
 
 
 METHODS: dict[str, Method] = {
@@ -76,7 +79,7 @@ METHODS: dict[str, Method] = {
         Method("no_grasp_gesture", "w/o grasp gesture", "ablation", grasp_gesture=False, rotation=False),
         Method("no_generator", "w/o grasp generator", "ablation", generator=False),
         Method("robo_abc", "Robo-ABC-style (image retrieval only)", "baseline", grasp_gesture=False,
-               rotation=False, retrieval="image"),
+               rotation=False, retrieval="image", tta=True, fuse="mean"),
         Method("ram", "RAM-style (category filter + image retrieval)", "baseline", grasp_gesture=False,
                rotation=False, retrieval="category"),
         Method("random_point", "Random point in the pointed region", "baseline", grasp_gesture=False,

@@ -239,40 +239,49 @@ def after_image(prep: PreparedEpisode) -> np.ndarray:
     return prep.scene.render().rgb
 
 
-def write_rrd(path: str | Path, prep: PreparedEpisode, record: EpisodeRecord, decided: MethodDecision) -> Path:
-    """One episode and method as a rerun recording (the grasp recorder's stages plus the outcome)."""
+def write_rrd(path: str | Path, prep: PreparedEpisode, record: EpisodeRecord, decided: MethodDecision,
+              bank=None) -> Path:
+    """One episode and method as a rerun recording: the grasp recorder's stages plus the intended part, the
+    outcome and the camera's view after the lift."""
     import rerun as rr
 
-    from pipeline.grasp_recording import GraspRecorder, RetrievedView
+    from pipeline.grasp_recording import POINTING_COLOUR, GraspRecorder, RetrievedView
+    from pipeline.pointing import crop_with_padding
 
     rec = GraspRecorder(path, application_id="membank_episode")
     obs = prep.observation
     rec.observation(obs)
-    rec.rec.log("scene/camera/image/intended_part",
-                rr.SegmentationImage(prep.part_mask.astype(np.uint8)), static=True)
-    rec.hand("pointing", prep.pointing, (255, 120, 180))
+    rec.rec.log("scene/camera/image/intended_part", rr.SegmentationImage(prep.part_mask.astype(np.uint8)))
     d = decided.decision
-    pointing_result = getattr(d, "pointing", None)
-    if pointing_result is not None:
-        rec.pointing(prep.pointing, pointing_result, obs)
-    retrieved = []
-    memory = getattr(d, "retrieved_entries", None) or []
-    for e, score_ in zip(memory, getattr(d, "image_scores", None) or [0.0] * len(memory), strict=False):
-        retrieved.append(RetrievedView(e.triplet_id, float(score_), e.image, e.contact_points, e.category or ""))
-    if retrieved:
-        rec.retrieval(retrieved)
+    rec.rec.set_time("stage", sequence=1)
+    rec.hand("pointing", prep.pointing, POINTING_COLOUR)
+    if d is not None and d.target_pixel is not None:
+        x0, y0, x1, y1 = d.roi_box
+        rec.rec.log("scene/camera/image/roi", rr.Boxes2D(array=[x0, y0, x1, y1], array_format=rr.Box2DFormat.XYXY,
+                                                         labels="ROI", colors=POINTING_COLOUR))
+        rec.rec.log("scene/camera/image/target", rr.Points2D([d.target_pixel], colors=POINTING_COLOUR, radii=5.0))
+        rec.rec.log("roi/image", rr.Image(crop_with_padding(obs.color, d.roi_box)))
+    if d is not None and d.retrieved_ids and bank is not None:
+        from pipeline.decide import memory_for
+
+        ids = d.retrieved_ids[:3]
+        entries = memory_for(bank).entries(ids)
+        rec.retrieval([RetrievedView(e.triplet_id, float(sc), e.image, e.contact_points, e.category or "")
+                       for e, sc in zip(entries, d.image_scores, strict=False)])
     if decided.point is not None:
-        rec.transfer(np.asarray(decided.point)[None], getattr(pointing_result, "roi_box", None),
-                     getattr(d, "contact_point", None))
-    rec.rotation(prep.grasp, getattr(d, "R_h", None), getattr(d, "contact_point", None))
-    cands = getattr(d, "candidates", None) or []
-    if cands:
-        rec.candidates(cands)
+        pts = d.transferred_points if d is not None and d.transferred_points is not None else [decided.point]
+        rec.transfer(np.asarray(pts), d.roi_box if d is not None else None,
+                     d.contact_point if d is not None else None)
+    rec.rotation(prep.grasp, d.R_h if d is not None else None, d.contact_point if d is not None else None)
+    if d is not None and d.candidates:
+        rec.candidates(d.candidates)
+    dtm = "–" if record.dtm != record.dtm else f"{record.dtm:.3f}"
     summary = (
         f"**{record.method}** on `{record.episode}` ({record.split}): **{record.outcome}**  \n"
-        f"lifted {record.lifted}, fingers on {prep.task.part}: {record.part_contact}, DTM {record.dtm:.3f}  \n"
-        f"retrieved: {', '.join(record.retrieved[:5]) or '–'}  \n"
+        f"lifted {record.lifted}, both fingers on the {prep.task.part}: {record.part_contact}, DTM {dtm}  \n"
+        f"retrieved: {', '.join(record.retrieved) or '–'}  \n"
         + (f"error: {record.error}  \n" if record.error else "")
+        + (f"notes: {'; '.join(d.notes)}  \n" if d is not None and d.notes else "")
         + "timings: " + ", ".join(f"{k} {v:.2f}s" for k, v in record.timings.items())
     )
     rec.chosen(decided.grasp, summary)
@@ -332,8 +341,41 @@ class Runtime:
             return self._oracle(prep)
         return self._pipeline(prep, method)
 
+    def decide_config(self, prep: PreparedEpisode, method):
+        """The :class:`pipeline.decide.DecideConfig` of ``method`` on this episode."""
+        from pipeline.decide import DecideConfig
+
+        retrieval, category = method.retrieval, None
+        if retrieval == "category":
+            # RAM's language level: the task names the object, so filter the bank to its category. A category
+            # the bank lacks (an unseen one) leaves RAM with image retrieval over the whole bank.
+            category = self.bank_category(prep.task.category)
+            if category is None:
+                retrieval = "image"
+        extra = {"fuse": method.fuse} if method.fuse else {}
+        return DecideConfig(
+            pointing=method.pointing, grasp_gesture=method.grasp_gesture, transfer=method.transfer,
+            rotation=method.rotation, generator=method.generator, retrieval=retrieval, category=category,
+            backend=method.backend or self.backend or DecideConfig.backend, weights=self.weights,
+            tta=method.tta, attention_sigma=ATTENTION_SIGMA,
+            candidate_config=self.candidates_config(prep.candidate_seed), **extra,
+        )
+
     def _pipeline(self, prep: PreparedEpisode, method) -> MethodDecision:
-        raise NotImplementedError("pipeline.decide is not available yet")
+        from pipeline.decide import decide
+        from pipeline.pointing import PointingError
+
+        cfg = self.decide_config(prep, method)
+        pointing = prep.pointing if method.pointing else None
+        grasp = prep.grasp if method.grasp_gesture else None
+        try:
+            d = decide(prep.observation, pointing, grasp, self.bank, cfg)
+        except PointingError as exc:
+            return MethodDecision(None, None, error=str(exc), outcome="pointing_failed")
+        except ValueError as exc:  # no triplet passes the filter, no depth under the contact point
+            return MethodDecision(None, None, error=str(exc), outcome="no_grasp")
+        return MethodDecision(d.contact_pixel, d.grasp, retrieved=list(d.retrieved_ids[:5]), backend=d.backend,
+                              timings=dict(d.timings), decision=d)
 
     def candidates_config(self, seed: int):
         from dataclasses import replace
@@ -428,7 +470,7 @@ def run_methods(prep: PreparedEpisode, methods, runtime: Runtime, rrd: str | Pat
             if len(methods) > 1:
                 path = path.with_name(f"{path.stem}.{method.name.replace(':', '_')}{path.suffix or '.rrd'}")
             path.parent.mkdir(parents=True, exist_ok=True)
-            write_rrd(path, prep, rec, decided)
+            write_rrd(path, prep, rec, decided, runtime.bank)
     return records
 
 

@@ -19,9 +19,14 @@ Noise defaults (:class:`GestureNoise`) and why:
   not re-measured here; set your own from your users.
 - ``grasp_deg = 10°`` (isotropic axis–angle): a person showing "hold it like this" to a camera does not
   reproduce an orientation better than roughly ten degrees; it is a chosen value, not a measured one.
-- ``keypoint_m = 5 mm`` per joint per axis: the order of the aligned 3D joint error (PA-MPJPE ≈ 5–7 mm)
-  reported for current single-image hand reconstructions such as WiLoR and HaMeR on FreiHAND/HO3D; the
-  runtime lifts keypoints with depth, so unaligned error is partly removed.
+- ``keypoint_m = 2.5 mm`` per joint per axis, independent: the runtime lifts 2D keypoints with the depth
+  map (the paper uses stereo depth for exactly this), so what remains is mostly the 2D detector's error;
+  a few pixels (≈ 3–5 px) at 0.5–0.6 m with f = 600 px is 2.5–5 mm laterally, and we take the lower end
+  because a straight, unoccluded pointing finger is the easiest case for a detector (aligned 3D errors of
+  single-image reconstructions such as WiLoR/HaMeR, PA-MPJPE ≈ 5–7 mm on FreiHAND/HO3D, include curled
+  and occluded fingers). Independent joint noise on a finger only ~8 cm long tilts the fitted ray a lot:
+  measured with the runtime's own fit (tests/episodes), 2.5 mm alone gives 2.2° RMS, and with the aim
+  error 3.4° RMS in total (median miss of the target 2.2 cm at 0.3 m); 5 mm would give 5.4° RMS.
 
 All randomness comes from the ``rng`` the caller passes (the episode's own generator).
 Frames: "world" is the robot base frame (z up, metres); gestures are returned in the OpenCV camera frame.
@@ -52,7 +57,7 @@ class GestureNoise:
 
     pointing_deg: float = 3.0
     grasp_deg: float = 10.0
-    keypoint_m: float = 0.005
+    keypoint_m: float = 0.0025
 
     def __post_init__(self) -> None:
         if min(self.pointing_deg, self.grasp_deg, self.keypoint_m) < 0:

@@ -42,17 +42,18 @@ def test_pointing_noise_is_seeded_and_sized():
     T = camera_pose()
     target = np.array([0.45, 0.05, 0.04])
     model = hand_model.HandModel()
-    noise = GestureNoise(pointing_deg=3.0, keypoint_m=0.0)
+    noise = GestureNoise()
     a = pointing_gesture(model, target, T, K, np.random.default_rng(7), noise)
     b = pointing_gesture(model, target, T, K, np.random.default_rng(7), noise)
     assert np.array_equal(a.keypoints_3d, b.keypoints_3d)
     misses = []
-    for seed in range(40):
+    for seed in range(60):
         h = pointing_gesture(model, target, T, K, np.random.default_rng(seed), noise)
         o, d, _ = fit_pointing_ray(h.keypoints_3d)
         tc = np.linalg.inv(T)[:3, :3] @ target + np.linalg.inv(T)[:3, 3]
         misses.append(np.degrees(np.arccos(np.clip(d @ (tc - o) / np.linalg.norm(tc - o), -1, 1))))
-    assert 2.0 < np.sqrt(np.mean(np.square(misses))) < 7.0  # ≈ 3°·√2 RMS
+    # The defaults' documented effect on the runtime's ray: ≈ 3.4° RMS (aim 3° per axis + 2.5 mm joints).
+    assert 2.5 < np.sqrt(np.mean(np.square(misses))) < 4.5
 
 
 @pytest.mark.parametrize("grasp_type", ["pinch_pad", "power", "lateral", "tripod", "hook"])
