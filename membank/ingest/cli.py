@@ -104,6 +104,9 @@ def ingest_hoi4d(
     if mano is not None and not mano.is_dir():
         typer.echo(f"error: --mano {mano} is not a folder", err=True)
         raise typer.Exit(2)
+    if crop_size < 0 or contact_points < 1 or flush_rows < 1:
+        typer.echo("error: --crop-size must be >= 0, --contact-points and --flush-rows >= 1", err=True)
+        raise typer.Exit(2)
     if not selected:
         typer.echo(f"error: no clips to process under {roots.describe()}", err=True)
         raise typer.Exit(2)

@@ -207,3 +207,22 @@ def _clip_or_die(spec):
     from ingest_clips import die_on_item
 
     return die_on_item(spec.clip)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [(["--categories", "Spoon"], "unknown HOI4D category"), (["--mano", "/nonexistent"], "is not a folder"),
+     (["--crop-size", "-1"], "--crop-size"), (["--clips", "/nonexistent.txt"], "nonexistent.txt")],
+)
+def test_option_errors(tmp_path, args, message):
+    write_drawn(tmp_path / "ds")
+    out = membank("ingest", "hoi4d", str(tmp_path / "ds"), "--out", str(tmp_path / "bank"), *args)
+    assert out.returncode == 2 and message in out.stderr, out.stderr
+
+
+def test_missing_root_and_empty_root(tmp_path):
+    out = membank("ingest", "hoi4d", str(tmp_path / "nope"), "--out", str(tmp_path / "bank"))
+    assert out.returncode == 2 and "not a folder" in out.stderr
+    (tmp_path / "empty").mkdir()
+    out = membank("ingest", "hoi4d", str(tmp_path / "empty"), "--out", str(tmp_path / "bank"))
+    assert out.returncode == 2 and "no clips" in out.stderr
