@@ -16,7 +16,8 @@ GraspNet/GPD-style geometric sampling on the single-view cloud (shared/reference
    columns and the palm column (everything the hand passes through on its way in along the approach)
    must be empty;
 7. score = weighted antipodal alignment, point support, finger coverage, approach verticality,
-   width margin (and the attention weight); greedy NMS (3 cm, 30°); the best ``max_candidates``.
+   width margin (and the attention weight); greedy NMS (3 cm, 30°); with ``T_base_cam``, only grasps
+   whose pose and pre-grasp the SR3 reaches (a batched IK screen); the best ``max_candidates``.
 
 Grasps come back in the camera frame, GraspNet convention (pipeline.grasp), sorted by score.
 """
@@ -31,7 +32,7 @@ import numpy as np
 
 from membank._native import import_open3d
 from membank.camera import depth_to_points
-from pipeline.grasp import Grasp, gaussian_attention, grasps_from_array, orientation_distance
+from pipeline.grasp import GRASPNET_TO_TOOL, Grasp, gaussian_attention, grasps_from_array, orientation_distance
 from pipeline.observation import Observation
 from pipeline.robot.gripper_geometry import WHEELTEC_120, GripperGeometry
 
@@ -59,7 +60,12 @@ class CandidateConfig:
     margin: float = 0.012
     # How far back along the approach the hand's path must be free (the pre-grasp distance of execution).
     approach_clearance: float = 0.10
-    table_clearance: float = 0.003
+    # Above the *estimated* table plane; a little more than execution's 2 mm above the true table.
+    table_clearance: float = 0.005
+    # With T_base_cam: keep only grasps whose pose and pre-grasp (approach_clearance back) the SR3 reaches,
+    # screening up to reach_pool × max_candidates of the NMS survivors, best first.
+    check_reach: bool = True
+    reach_pool: int = 2
     # Fingertips seen from the camera must not lie behind the observed surface by more than this: a single
     # view does not show an object's back, and a jaw "behind" the front face may be inside the object.
     occlusion_tolerance: float = 0.006
@@ -78,7 +84,8 @@ class CandidateConfig:
 class SceneCloud:
     """The cloud the sampler works on, camera frame: ``points`` (N, 3), ``normals`` (N, 3) toward the
     camera, ``table`` (N,) bool, ``target`` (N,) bool (seed-eligible), ``up`` (3,) unit table normal,
-    ``plane_offset``: the table plane is ``up · p + plane_offset = 0`` (None when no table was found)."""
+    ``plane_offset``: the table plane is ``up · p + plane_offset = 0`` (None when no table was found);
+    ``T_base_cam`` (4, 4) when the camera is calibrated to the robot."""
 
     points: np.ndarray
     normals: np.ndarray
@@ -86,6 +93,7 @@ class SceneCloud:
     target: np.ndarray
     up: np.ndarray
     plane_offset: float | None = None
+    T_base_cam: np.ndarray | None = None
 
 
 def _voxel_downsample(points: np.ndarray, flags: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray]:
@@ -152,7 +160,8 @@ def build_scene_cloud(
         if big and aligned:
             up, offset = n, d
             table = pts @ n + d < cfg.table_distance
-    return SceneCloud(pts, normals, table, flags & ~table, up / np.linalg.norm(up), offset)
+    T = None if T_base_cam is None else np.asarray(T_base_cam, dtype=np.float64)
+    return SceneCloud(pts, normals, table, flags & ~table, up / np.linalg.norm(up), offset, T)
 
 
 def _perpendicular(a: np.ndarray) -> np.ndarray:
@@ -328,6 +337,19 @@ def _visible_fingertips(t: np.ndarray, R: np.ndarray, w: np.ndarray, d: np.ndarr
     return ~hidden.any(axis=1)
 
 
+def _reachable(t: np.ndarray, R: np.ndarray, depth: np.ndarray, T_base_cam: np.ndarray, back: float) -> np.ndarray:
+    """``(N,)`` bool: the SR3 reaches the tool pose of each camera-frame grasp and its pre-grasp."""
+    from pipeline.robot import sr3
+
+    n = len(t)
+    T = np.tile(np.eye(4), (2 * n, 1, 1))
+    R_tool = R @ GRASPNET_TO_TOOL
+    tips = t + depth[:, None] * R[:, :, 0]
+    T[:, :3, :3] = np.concatenate([R_tool, R_tool])
+    T[:, :3, 3] = np.concatenate([tips, tips - back * R[:, :, 0]])
+    return sr3.reachable(T_base_cam @ T).reshape(2, n).all(axis=0)
+
+
 def _nms_indices(t: np.ndarray, R: np.ndarray, score: np.ndarray, distance: float, angle_deg: float) -> np.ndarray:
     """Indices kept by greedy NMS, best score first."""
     order = np.argsort(-score, kind="stable")
@@ -408,7 +430,12 @@ def candidates_from_cloud(
         keep = _visible_fingertips(t, R, width, grasp_depth, np.asarray(depth, np.float64), intrinsics,
                                    cfg.occlusion_tolerance, cfg.gripper)
     idx = np.flatnonzero(keep)
-    chosen = idx[_nms_indices(t[idx], R[idx], score[idx], cfg.nms_distance, cfg.nms_angle_deg)][: cfg.max_candidates]
+    chosen = idx[_nms_indices(t[idx], R[idx], score[idx], cfg.nms_distance, cfg.nms_angle_deg)]
+    if cfg.check_reach and cloud.T_base_cam is not None:
+        chosen = chosen[: cfg.reach_pool * cfg.max_candidates]
+        ok = _reachable(t[chosen], R[chosen], grasp_depth[chosen], cloud.T_base_cam, cfg.approach_clearance)
+        chosen = chosen[ok]
+    chosen = chosen[: cfg.max_candidates]
     return [Grasp(t=t[i], R=R[i], width=float(width[i]), depth=float(grasp_depth[i]), score=float(score[i]),
                   height=cfg.gripper.finger_height, extras={"terms": raw[i][5], "source": "geometric"})
             for i in chosen]

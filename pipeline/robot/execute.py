@@ -58,7 +58,9 @@ class ExecuteConfig:
     move_speed: float = 0.25
     approach_speed: float = 0.08
     lift_speed: float = 0.08
-    open_margin: float = 0.02
+    # Extra opening beyond the grasp's width on the way in; 0: a grasp's width already is the opening the
+    # candidate checks cleared (GraspNet widths include their margin).
+    open_margin: float = 0.0
     force: float | None = None
     table_z: float = 0.0
     table_clearance: float = 0.002

@@ -142,28 +142,65 @@ def _dls_step(J: np.ndarray, err: np.ndarray, damping: float) -> np.ndarray:
     return np.einsum("nji,nj->ni", J, np.linalg.solve(JJt, err[..., None])[..., 0])
 
 
+def _converged(T_target, q, pos_tol, rot_tol) -> tuple[np.ndarray, np.ndarray]:
+    err = _pose_error(T_target, forward_kinematics(q))
+    ok = (np.linalg.norm(err[:, :3], axis=1) < pos_tol) & (np.linalg.norm(err[:, 3:], axis=1) < rot_tol)
+    return ok, err
+
+
+def _dls_iterate(T_target, q, err, damping: float = 1e-2) -> np.ndarray:
+    """One clamped damped-least-squares step for a batch ``q`` (B, 6) toward ``T_target`` ((4, 4) or (B, 4, 4))."""
+    J = jacobian(q)
+    dq = _dls_step(J, err, damping)
+    # Active set: a joint pressed against a limit that the step pushes further out is frozen, and the
+    # step is recomputed with the others, so clamping does not stall the solver at the limit.
+    blocked = ((q <= JOINT_LOWER + 1e-9) & (dq < 0)) | ((q >= JOINT_UPPER - 1e-9) & (dq > 0))
+    if blocked.any():
+        dq = _dls_step(J * ~blocked[:, None, :], err, damping)
+    # Cap the step so the linearisation stays valid, then clamp into the limits.
+    scale = np.minimum(1.0, 0.5 / np.maximum(np.abs(dq).max(axis=1), 1e-12))[:, None]
+    return np.clip(q + dq * scale, JOINT_LOWER, JOINT_UPPER)
+
+
 def _solve_batch(T_target, seeds, iterations, pos_tol, rot_tol) -> np.ndarray:
     q = seeds.copy()
-    damping = 1e-2
     for _ in range(iterations):
-        err = _pose_error(T_target, forward_kinematics(q))
-        ok = (np.linalg.norm(err[:, :3], axis=1) < pos_tol) & (np.linalg.norm(err[:, 3:], axis=1) < rot_tol)
+        ok, err = _converged(T_target, q, pos_tol, rot_tol)
         # A handful of converged restarts is enough to pick the one nearest the seed.
         if ok.sum() >= min(4, len(q)):
             break
-        J = jacobian(q)
-        dq = _dls_step(J, err, damping)
-        # Active set: a joint pressed against a limit that the step pushes further out is frozen, and the
-        # step is recomputed with the others, so clamping does not stall the solver at the limit.
-        blocked = ((q <= JOINT_LOWER + 1e-9) & (dq < 0)) | ((q >= JOINT_UPPER - 1e-9) & (dq > 0))
-        if blocked.any():
-            dq = _dls_step(J * ~blocked[:, None, :], err, damping)
-        # Cap the step so the linearisation stays valid, then clamp into the limits.
-        scale = np.minimum(1.0, 0.5 / np.maximum(np.abs(dq).max(axis=1), 1e-12))[:, None]
-        q = np.clip(q + dq * scale, JOINT_LOWER, JOINT_UPPER)
-    err = _pose_error(T_target, forward_kinematics(q))
-    ok = (np.linalg.norm(err[:, :3], axis=1) < pos_tol) & (np.linalg.norm(err[:, 3:], axis=1) < rot_tol)
+        q = _dls_iterate(T_target, q, err)
+    ok, _ = _converged(T_target, q, pos_tol, rot_tol)
     return q[ok & within_limits(q)]
+
+
+_SCREEN_SEEDS = (np.array([0.0, -0.3, -2.4, 0.0, -0.5, 0.0]), np.array([0.0, 1.0, -1.2, 3.0, 0.9, 0.0]))
+
+
+def reachable(T_base_tcp: np.ndarray, T_flange_tcp: np.ndarray = T_FLANGE_TCP, iterations: int = 60) -> np.ndarray:
+    """``(N,)`` bool: a quick screen of TCP poses ``(N, 4, 4)`` for an IK solution within the limits.
+
+    All poses are solved at once from two seeds each, turned toward the target (elbow high, and stretched
+    with the wrist flipped: the pair that found the most solutions of tool-down-ish poses over the table);
+    True means a solution was found (so the pose is reachable), False that none was found this quickly —
+    about 7 % of reachable poses over the table, which the full :func:`inverse_kinematics` would solve.
+    """
+    T = np.asarray(T_base_tcp, dtype=np.float64).reshape(-1, 4, 4) @ np.linalg.inv(T_flange_tcp)
+    n = len(T)
+    if n == 0:
+        return np.zeros(0, bool)
+    azimuth = np.arctan2(T[:, 1, 3], T[:, 0, 3])
+    seeds = np.concatenate([np.tile(_SCREEN_SEEDS[0], (n, 1)), np.tile(_SCREEN_SEEDS[1], (n, 1))])
+    seeds[:, 0] = np.tile(azimuth, 2)
+    targets = np.concatenate([T, T])
+    q = seeds
+    for _ in range(iterations):
+        ok, err = _converged(targets, q, 2e-4, 2e-3)
+        if ok.reshape(2, n).any(axis=0).all():
+            break
+        q = _dls_iterate(targets, q, err)
+    ok, _ = _converged(targets, q, 2e-4, 2e-3)
+    return (ok & within_limits(q)).reshape(2, n).any(axis=0)
 
 
 def flange_pose_for_tcp(T_base_tcp: np.ndarray, T_flange_tcp: np.ndarray = T_FLANGE_TCP) -> np.ndarray:
