@@ -61,7 +61,8 @@ class GestureIndex:
             sides: ``(N,)`` 'right' | 'left', the hand each gesture was recorded with.
             mirror: compare queries with both hands' gestures (see the module docs).
         """
-        g = np.asarray(gestures, dtype=np.float32).reshape(len(gestures), -1)
+        g = np.asarray(gestures, dtype=np.float32)
+        g = g.reshape(len(g), -1) if len(g) else g.reshape(0, GESTURE_DIM)
         if g.shape[1] != GESTURE_DIM:
             raise ValueError(f"canonical gestures have {GESTURE_DIM} values (21 × 3), got {g.shape[1]}")
         ids_arr = np.asarray(ids, dtype=object)
@@ -154,7 +155,7 @@ def query_bank(bank: Bank, columns: Sequence[str], where: str | None = None, ids
 
     con = bank.connect()
     try:
-        return con.execute(sql, params).to_arrow_table()
+        return con.sql(sql, params=params).to_arrow_table()
     except duckdb.Error as exc:
         if where:
             raise ValueError(f"bank filter {where!r} is not a valid SQL predicate on the bank view: {exc}") from exc
@@ -272,8 +273,8 @@ def _stored_embeddings(bank: Bank, model: str, ids: Sequence[str]) -> dict[str, 
     view = "embeddings_" + "".join(c if c.isalnum() or c == "_" else "_" for c in model)
     con = bank.connect()
     try:
-        table = con.execute(
-            f'SELECT triplet_id, vector FROM "{view}" WHERE list_contains(?, triplet_id)', [list(ids)]
+        table = con.sql(
+            f'SELECT triplet_id, vector FROM "{view}" WHERE list_contains(?, triplet_id)', params=[list(ids)]
         ).to_arrow_table()
     finally:
         con.close()

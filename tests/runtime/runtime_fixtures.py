@@ -132,3 +132,57 @@ def sim_view(category: str, seed: int, yaw: float, size: int = 256, pitch_deg: f
         return frame.rgb, frame.depth, obj.mask(frame.body), parts
     finally:
         p.disconnect(client)
+
+
+# (category, part, grasp type, hand) of the generated memory entries, after the synthetic task table.
+BANK_ENTRIES = (
+    ("mug", "handle", "hook", "right"),
+    ("mug", "body", "power", "left"),
+    ("bottle", "cap", "pinch_tip", "right"),
+    ("hammer", "handle", "power", "right"),
+)
+
+
+def triplet_rows(per_entry: int = 3, size: int = 128, seed: int = 0) -> list[dict]:
+    """Bank rows (membank.schema columns) from the synthetic world: object crops, masks, part contact points,
+    and the grasp gesture of the part's grasp type (parametric hand, random wrist pose, camera frame)."""
+    from membank import schema
+    from membank.hand import canonicalize
+    from pipeline.sim.hand_model import HandModel
+
+    rng = np.random.default_rng(seed)
+    rows = []
+    for e, (category, part, grasp_type, side) in enumerate(BANK_ENTRIES):
+        for j in range(per_entry):
+            rgb, _, mask, parts = sim_view(category, 1000 * e + j, rng.uniform(-1.3, -0.2), size=size, pitch_deg=50)
+            v, u = np.nonzero(parts[part])
+            near = np.argsort((u - np.median(u)) ** 2 + (v - np.median(v)) ** 2)[:5]
+            wrist = np.eye(4)
+            wrist[:3, :3] = Rotation.random(random_state=int(rng.integers(1 << 30))).as_matrix()
+            wrist[:3, 3] = [rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), rng.uniform(0.4, 0.7)]
+            kp3 = HandModel(size=float(rng.uniform(0.9, 1.1))).keypoints(grasp_type, wrist, side)
+            kp2 = kp3[:, :2] / kp3[:, 2:] * 600 + 320
+            clip = f"synthetic/{category}/{part}/{j}"
+            rows.append({
+                "triplet_id": schema.triplet_id("synthetic", clip, 10, side), "source": "synthetic", "clip": clip,
+                "category": category, "category_id": "", "task": f"{category}.{part}", "task_id": "",
+                "event": "Grasp", "hand_side": side, "contact_frame": 10, "source_frame": 5,
+                "keypoints_2d": kp2.astype(np.float32), "keypoints_3d": kp3.astype(np.float32),
+                "gesture": canonicalize(kp3.astype(np.float32), side), "image": schema.encode_png(rgb),
+                "image_width": size, "image_height": size, "crop_box": np.array([0, 0, size, size], np.int32),
+                "contact_points": np.stack([u[near], v[near]], axis=1).astype(np.float32),
+                "object_mask": schema.encode_png(mask.astype(np.uint8) * 255),
+                "intrinsics": np.array([600.0, 0, 320, 0, 600, 240, 0, 0, 1]), "frame_width": 640,
+                "frame_height": 480, "part": part,
+            })
+    return rows
+
+
+def build_bank(root, per_entry: int = 3):
+    """A membank Bank (membank.bank API) holding :func:`triplet_rows`."""
+    from membank import schema
+    from membank.bank import Bank
+
+    bank = Bank.create(root)
+    bank.append(schema.rows_to_table(triplet_rows(per_entry)), run_id="fixture")
+    return bank

@@ -1,0 +1,365 @@
+"""One GAT-Grasp decision for one observation: pointing → ROI → retrieval → transfer → R_h → grasp.
+
+    observation + pointing gesture ──► locate_target ──► ROI crop I^T (+ object mask estimate)
+    grasp gesture ──► GestureIndex top-K ──► ImageRanker top-1 ──► source (I^S, C^S)
+    (I^S, C^S), I^T ──► transfer_points ──► C^T (crop px → image px) ──► C^T 3D (depth + intrinsics)
+    grasp gesture ──► hand_rotation ──► R_h
+    generator on:  generate_candidates(attention at C^T) ──► select_grasp(argmax s_i − λ‖I − R_hᵀR_i‖_F)
+    generator off: direct_grasp(C^T, R_h)
+
+Every stage can be switched off for the paper's ablations (:class:`DecideConfig`):
+
+- ``pointing=False``: no target region; the ROI is the whole image (a centred square) and, without transfer,
+  the contact point is the image centre.
+- ``transfer=False``: no retrieval or transfer; the contact point is the pointed point p*.
+- ``grasp_gesture=False`` (or no grasp hand given): no gesture retrieval (retrieval ranks the whole filtered
+  bank by image similarity) and no rotation mapping.
+- ``rotation=False``: R_h is not used; candidates are ranked by score, the direct pose approaches along the
+  camera's viewing ray with the jaws closing along camera x.
+- ``generator=False``: the direct pose from C^T and R_h.
+- ``retrieval``: 'gesture' (hierarchical, the paper), 'image' (image similarity only, Robo-ABC style) or
+  'category' (the bank filtered to ``category``, then image similarity, RAM style).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+from typing import TYPE_CHECKING, Literal
+
+import numpy as np
+
+from pipeline.features import load_embedder, load_matcher
+from pipeline.features.base import ImageView
+from pipeline.grasp import DIRECT_WIDTH, Grasp, contact_point_3d, direct_grasp, select_grasp
+from pipeline.observation import HandPose, Observation
+from pipeline.retrieval import ImageRanker, Memory
+from pipeline.rotation import hand_rotation
+from pipeline.transfer import Fuse, transfer_points
+
+if TYPE_CHECKING:
+    from membank.bank import Bank
+    from pipeline.candidates import CandidateConfig
+    from pipeline.pointing import PointingConfig
+
+Retrieval = Literal["gesture", "image", "category"]
+
+# Orientation of the direct pose when there is no R_h: approach along the camera's optical axis (into the
+# scene), jaws closing along camera x (GraspNet columns: approach, closing, approach × closing).
+VIEW_ALIGNED = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
+
+EMBEDDING_BACKENDS = ("offline", "clip", "dinov2")
+
+
+@dataclass
+class DecideConfig:
+    """Switches and knobs of :func:`decide`.
+
+    Attributes:
+        pointing, grasp_gesture, transfer, rotation, generator: stage switches (see the module docs).
+        retrieval: 'gesture' | 'image' | 'category'.
+        category: the target's category for ``retrieval='category'``.
+        where: extra SQL predicate on the bank's ``bank`` view (e.g. ``"source = 'hoi4d'"``).
+        top_k: K of the gesture stage (Robo-ABC and RAM use 5).
+        mirror: compare a query with gestures of both hands (left ones mirrored).
+        backend: feature backend of retrieval and transfer ('offline', 'clip', 'dift', 'dinov2').
+        embedder: backend of the image-ranking stage when it should differ from ``backend`` (the paper: CLIP
+            ranks, DIFT transfers); default ``backend`` if it gives embeddings, else 'offline'.
+        weights: backend name → local weights directory.
+        device: torch device of model backends.
+        restrict_to_mask: transfer only onto the target object's (estimated) mask.
+        tta: Robo-ABC's 8-way source rotation/flip test-time augmentation.
+        fuse: how the source's several contact points become one C^T ('median', 'mean', 'best').
+        lam: λ of the selection rule.
+        attention_sigma: σ (metres) of the Gaussian attention around C^T passed to the generator.
+        seed_on_target: let the generator seed grasps only on the target object's estimated mask.
+        direct_width, direct_inset: opening and inset of the direct pose (see :func:`direct_grasp`).
+        direct_fallback: use the direct pose when the generator finds no candidate.
+        pointing_config, candidate_config: passed to the pointing and candidate modules.
+    """
+
+    pointing: bool = True
+    grasp_gesture: bool = True
+    transfer: bool = True
+    rotation: bool = True
+    generator: bool = True
+    retrieval: Retrieval = "gesture"
+    category: str | None = None
+    where: str | None = None
+    top_k: int = 5
+    mirror: bool = True
+    backend: str = "offline"
+    embedder: str | None = None
+    weights: dict[str, str] = field(default_factory=dict)
+    device: str = "cpu"
+    restrict_to_mask: bool = True
+    tta: bool = False
+    fuse: Fuse = "median"
+    lam: float = 1.0
+    attention_sigma: float = 0.03
+    seed_on_target: bool = True
+    direct_width: float = DIRECT_WIDTH
+    direct_inset: float = 0.0
+    direct_fallback: bool = True
+    pointing_config: PointingConfig | None = None
+    candidate_config: CandidateConfig | None = None
+
+    def __post_init__(self) -> None:
+        if self.retrieval not in ("gesture", "image", "category"):
+            raise ValueError(f"retrieval must be 'gesture', 'image' or 'category', got {self.retrieval!r}")
+        if self.retrieval == "category" and not self.category:
+            raise ValueError("retrieval='category' needs the target's category (DecideConfig.category)")
+        if self.top_k < 1:
+            raise ValueError(f"top_k must be at least 1, got {self.top_k}")
+
+    @property
+    def embedder_name(self) -> str:
+        if self.embedder:
+            return self.embedder
+        return self.backend if self.backend in EMBEDDING_BACKENDS else "offline"
+
+
+@dataclass
+class Decision:
+    """Everything one decision produced (camera frame, metres; pixels in the full observation image).
+
+    Attributes:
+        roi_box: ``(x0, y0, x1, y1)`` of the target crop I^T (may extend past the image).
+        target_pixel, target_point: the pointed u* ``(2,)`` and p* ``(3,)`` (None without pointing / depth).
+        roi_mask: ``(h, w)`` bool object mask estimated in the crop, or None.
+        retrieved_ids: triplet ids ranked by the image stage (best first); ``gesture_scores`` their
+            gesture cosines (None when the gesture stage was off) and ``image_scores`` their image cosines.
+        source_id: the triplet whose contact points were transferred.
+        source_points: ``(k, 2)`` C^S in source-crop pixels; ``transferred_points`` ``(k, 2)`` their
+            transfers in image pixels, ``transfer_confidence`` ``(k,)`` max cosines.
+        contact_pixel, contact_point: C^T in image pixels ``(2,)`` and camera frame ``(3,)``.
+        R_h: ``(3, 3)`` gripper orientation from the grasp gesture, or None.
+        candidates: generator grasps (camera frame, best score first); ``chosen_index`` the one selected.
+        grasp: the chosen grasp (camera frame), or None when nothing could be proposed.
+        timings: seconds per stage. backend: 'embedder/matcher' names actually used. notes: what was
+            switched off or fell back, in words.
+    """
+
+    roi_box: tuple[int, int, int, int]
+    target_pixel: np.ndarray | None = None
+    target_point: np.ndarray | None = None
+    roi_mask: np.ndarray | None = None
+    retrieved_ids: list[str] = field(default_factory=list)
+    gesture_scores: list[float] | None = None
+    image_scores: list[float] = field(default_factory=list)
+    source_id: str | None = None
+    source_points: np.ndarray | None = None
+    transferred_points: np.ndarray | None = None
+    transfer_confidence: np.ndarray | None = None
+    contact_pixel: np.ndarray | None = None
+    contact_point: np.ndarray | None = None
+    R_h: np.ndarray | None = None
+    candidates: list[Grasp] = field(default_factory=list)
+    chosen_index: int | None = None
+    grasp: Grasp | None = None
+    timings: dict[str, float] = field(default_factory=dict)
+    backend: str = "none"
+    notes: list[str] = field(default_factory=list)
+
+
+@lru_cache(maxsize=8)
+def _backend(kind: str, name: str, weights: str | None, device: str):
+    return (load_embedder if kind == "embedder" else load_matcher)(name, weights, device)
+
+
+_MEMORIES: dict[tuple, Memory] = {}
+
+
+def memory_for(bank: Bank | Memory, where: str | None = None, mirror: bool = True) -> Memory:
+    """The :class:`Memory` of a bank with a filter, built once per bank state (shards + curation log)."""
+    if isinstance(bank, Memory):
+        if where:
+            raise ValueError("SQL filters need a Bank; this Memory was built in memory")
+        return bank
+    root = Path(bank.root)
+    state = tuple(sorted(p.name for p in bank.shards())) + tuple(
+        sorted(p.name for p in (root / "curation").glob("*.parquet"))
+    )
+    key = (str(root.resolve()), state, where, mirror)
+    if key not in _MEMORIES:
+        if len(_MEMORIES) >= 4:
+            _MEMORIES.pop(next(iter(_MEMORIES)))
+        _MEMORIES[key] = Memory.from_bank(bank, where, mirror)
+    return _MEMORIES[key]
+
+
+def _sql_quote(value: str) -> str:
+    return "'" + value.replace("'", "''") + "'"
+
+
+def _whole_image_box(obs: Observation) -> tuple[int, int, int, int]:
+    w, h = obs.size
+    side = max(w, h)
+    x0, y0 = (w - side) // 2, (h - side) // 2
+    return x0, y0, x0 + side, y0 + side
+
+
+def decide(
+    observation: Observation,
+    pointing: HandPose | None,
+    grasp_gesture: HandPose | None,
+    bank: Bank | Memory,
+    config: DecideConfig | None = None,
+) -> Decision:
+    """Run the decision for one observation (see the module docs for the stages and their switches).
+
+    Args:
+        observation: the RGB-D frame.
+        pointing: the pointing hand (None = no pointing stage).
+        grasp_gesture: the grasp hand (None = no grasp-gesture stage).
+        bank: a :class:`membank.bank.Bank` (its ``bank`` view: curation applied) or a prepared :class:`Memory`.
+        config: :class:`DecideConfig`.
+
+    Raises:
+        pipeline.pointing.PointingError: the pointing gesture does not hit anything.
+        ValueError: no triplet passes the filters; the contact point has no depth.
+    """
+    from pipeline.features.offline import estimate_mask
+    from pipeline.pointing import crop_with_padding, locate_target
+
+    cfg = config or DecideConfig()
+    timings: dict[str, float] = {}
+    notes: list[str] = []
+    clock = time.perf_counter()
+
+    def lap(stage: str) -> None:
+        nonlocal clock
+        now = time.perf_counter()
+        timings[stage] = now - clock
+        clock = now
+
+    # --- target region
+    target_pixel = target_point = None
+    if cfg.pointing and pointing is not None:
+        pointed = locate_target(pointing, observation, cfg.pointing_config)
+        box = tuple(int(v) for v in pointed.roi_box)
+        target_pixel, target_point = np.asarray(pointed.pixel, float), np.asarray(pointed.point, float)
+    else:
+        notes.append("no pointing: the target region is the whole image")
+        box = _whole_image_box(observation)
+    crop = crop_with_padding(observation.color, box, 0)
+    crop_depth = crop_with_padding(observation.depth, box, 0)
+    # The crop may extend past the image (padding): nothing may be transferred onto the padding.
+    (x0, y0, x1, y1), (w, h) = box, observation.size
+    in_image = np.zeros((y1 - y0, x1 - x0), bool)
+    in_image[max(0, -y0) : max(0, h - y0), max(0, -x0) : max(0, w - x0)] = True
+    roi_mask = estimate_mask(crop, crop_depth) & in_image
+    if not roi_mask.any():
+        notes.append("no object found in the target region: matching over the whole crop")
+        roi_mask = in_image
+    lap("pointing")
+
+    use_gesture = cfg.grasp_gesture and grasp_gesture is not None
+    if cfg.grasp_gesture and grasp_gesture is None:
+        notes.append("no grasp hand given: gesture retrieval and rotation mapping are off")
+    decision = Decision(box, target_pixel, target_point, roi_mask, notes=notes, timings=timings)
+
+    # --- retrieval and transfer
+    contact_pixel = None
+    if cfg.transfer:
+        where = cfg.where
+        if cfg.retrieval == "category":
+            clause = f"category = {_sql_quote(cfg.category)}"
+            where = f"({where}) AND {clause}" if where else clause
+        memory = memory_for(bank, where, cfg.mirror)
+        if len(memory.ids) == 0:
+            raise ValueError(f"no triplet in the bank passes the filter {where!r}" if where else "the bank is empty")
+        embedder = _backend("embedder", cfg.embedder_name, cfg.weights.get(cfg.embedder_name), cfg.device)
+        matcher = _backend("matcher", cfg.backend, cfg.weights.get(cfg.backend), cfg.device)
+        decision.backend = f"{embedder.name}/{matcher.name}"
+        if use_gesture and cfg.retrieval == "gesture":
+            ids, g_scores = memory.index.topk(grasp_gesture.keypoints_3d, grasp_gesture.side, cfg.top_k)
+            score_of = dict(zip(ids, g_scores.tolist(), strict=True))
+        else:
+            ids, score_of = memory.ids, None
+            if cfg.retrieval == "gesture":
+                notes.append("gesture retrieval off: ranking the whole bank by image similarity")
+        lap("gesture_retrieval")
+        if len(ids) == 0:
+            raise ValueError(
+                f"no stored gesture of the {grasp_gesture.side} hand to compare with (mirroring is off)"
+            )
+        ranked, i_scores = ImageRanker(embedder, memory).rank(ids, crop, roi_mask)
+        decision.retrieved_ids = [str(i) for i in ranked]
+        decision.image_scores = i_scores.tolist()
+        decision.gesture_scores = [score_of[i] for i in ranked] if score_of is not None else None
+        lap("image_retrieval")
+        source = memory.entries([ranked[0]])[0]
+        result = transfer_points(
+            ImageView(source.image, source.mask, category=source.category),
+            source.contact_points,
+            ImageView(crop, roi_mask, crop_depth, category=source.category),
+            matcher,
+            restrict_to_mask=cfg.restrict_to_mask,
+            tta=cfg.tta,
+        )
+        offset = np.array(box[:2], dtype=np.float64)
+        decision.source_id = source.triplet_id
+        decision.source_points = source.contact_points
+        decision.transferred_points = result.points + offset
+        decision.transfer_confidence = result.confidence
+        contact_pixel = result.fused(cfg.fuse) + offset
+        lap("transfer")
+    else:
+        notes.append("no affordance transfer: the contact point is the pointed point")
+
+    # --- contact point in 3D
+    if contact_pixel is None and target_point is not None:
+        decision.contact_pixel, decision.contact_point = target_pixel, target_point
+    else:
+        if contact_pixel is None:
+            w, h = observation.size
+            contact_pixel = np.array([(w - 1) / 2, (h - 1) / 2])
+        decision.contact_pixel = contact_pixel
+        decision.contact_point = contact_point_3d(contact_pixel, observation.depth, observation.intrinsics)
+
+    # --- rotation mapping
+    if cfg.rotation and use_gesture:
+        decision.R_h = hand_rotation(grasp_gesture.keypoints_3d, grasp_gesture.side)
+    elif not cfg.rotation:
+        notes.append("no rotation mapping")
+    lap("rotation")
+
+    # --- grasp pose
+    if cfg.generator:
+        from pipeline.candidates import generate_candidates
+
+        seeds = None
+        if cfg.seed_on_target and roi_mask is not None:
+            seeds = _paste_mask(roi_mask, box, observation.size)
+        decision.candidates = generate_candidates(
+            observation, cfg.candidate_config, attention_center=decision.contact_point,
+            attention_sigma=cfg.attention_sigma, object_mask=seeds,
+        )
+        if decision.candidates:
+            # The generator already weighted its scores by the Gaussian attention around C^T.
+            decision.chosen_index, decision.grasp = select_grasp(decision.candidates, decision.R_h, cfg.lam)
+        elif cfg.direct_fallback:
+            notes.append("the generator found no candidate: direct pose instead")
+        else:
+            notes.append("the generator found no candidate")
+        lap("grasp")
+    if decision.grasp is None and (not cfg.generator or cfg.direct_fallback):
+        R = decision.R_h if decision.R_h is not None else VIEW_ALIGNED
+        decision.grasp = direct_grasp(decision.contact_point, R, cfg.direct_width, inset=cfg.direct_inset)
+        lap("direct")
+    return decision
+
+
+def _paste_mask(mask: np.ndarray, box: tuple[int, int, int, int], size: tuple[int, int]) -> np.ndarray | None:
+    """A crop mask pasted into a full ``size`` (W, H) image mask (None if nothing of it is inside)."""
+    w, h = size
+    full = np.zeros((h, w), bool)
+    x0, y0, x1, y1 = box
+    ix0, iy0, ix1, iy1 = max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
+    if ix1 <= ix0 or iy1 <= iy0:
+        return None
+    full[iy0:iy1, ix0:ix1] = mask[iy0 - y0 : iy1 - y0, ix0 - x0 : ix1 - x0]
+    return full if full.any() else None

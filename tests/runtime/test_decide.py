@@ -1,0 +1,128 @@
+"""pipeline.decide end to end on the synthetic world: a rendered scene, simulated gestures, a generated bank."""
+
+import numpy as np
+import pytest
+from runtime_fixtures import build_bank, triplet_rows
+
+from pipeline.candidates import CandidateConfig
+from pipeline.decide import VIEW_ALIGNED, DecideConfig, decide
+from pipeline.grasp import frobenius_deviation
+from pipeline.retrieval import Memory, entries_from_table
+from pipeline.rotation import hand_rotation
+
+LIGHT = CandidateConfig(num_seeds=16, approach_azimuths=4, num_angles=6, depths=(0.015, 0.03))
+
+
+@pytest.fixture(scope="module")
+def bank(tmp_path_factory):
+    return build_bank(tmp_path_factory.mktemp("bank") / "bank", per_entry=3)
+
+
+@pytest.fixture(scope="module")
+def episode():
+    from pipeline.sim.episode import prepare_episode
+    from pipeline.sim.tasks import load_tasks
+
+    ep = prepare_episode(load_tasks()["hammer.handle"], "single", 0)
+    yield ep
+    ep.close()
+
+
+def _task_of(bank, ids):
+    con = bank.connect()
+    try:
+        rows = dict(con.execute("SELECT triplet_id, task FROM bank").fetchall())
+    finally:
+        con.close()
+    return [rows[i] for i in ids]
+
+
+def test_full_pipeline(bank, episode):
+    cfg = DecideConfig(candidate_config=LIGHT, top_k=3)
+    d = decide(episode.observation, episode.pointing, episode.grasp, bank, cfg)
+    # power gesture → power-grasp triplets (hammer handles, mirrored left-hand mug bodies) → a hammer image
+    tasks = _task_of(bank, d.retrieved_ids)
+    assert tasks[0] == "hammer.handle" and set(tasks) <= {"hammer.handle", "mug.body"}
+    assert len(d.retrieved_ids) == 3 and len(d.gesture_scores) == 3
+    u, v = np.round(d.contact_pixel).astype(int)
+    assert episode.part_mask[v, u]  # C^T lands on the handle the person meant
+    np.testing.assert_allclose(d.R_h, hand_rotation(episode.grasp.keypoints_3d, episode.grasp.side))
+    assert d.candidates and np.allclose(d.grasp.t, d.candidates[d.chosen_index].t)
+    devs = frobenius_deviation(d.R_h, np.stack([c.R for c in d.candidates]))
+    best = np.argmax([c.score for c in d.candidates] - 1.0 * devs)
+    assert d.chosen_index == best
+    assert d.backend == "offline/offline" and not d.notes
+    assert {"pointing", "gesture_retrieval", "image_retrieval", "transfer", "rotation", "grasp"} <= set(d.timings)
+    x0, y0, x1, y1 = d.roi_box
+    assert x0 <= d.transferred_points[:, 0].min() and d.transferred_points[:, 0].max() < x1
+
+
+def test_without_generator_the_direct_pose(bank, episode):
+    d = decide(episode.observation, episode.pointing, episode.grasp, bank, DecideConfig(generator=False))
+    np.testing.assert_allclose(d.grasp.t, d.contact_point)
+    np.testing.assert_allclose(d.grasp.R, d.R_h)
+    assert not d.candidates and d.chosen_index is None
+
+
+def test_without_transfer_the_pointed_point(bank, episode):
+    cfg = DecideConfig(transfer=False, generator=False)
+    d = decide(episode.observation, episode.pointing, episode.grasp, bank, cfg)
+    assert d.retrieved_ids == [] and d.source_id is None
+    np.testing.assert_allclose(d.contact_point, d.target_point)
+    assert any("transfer" in n for n in d.notes)
+
+
+def test_without_pointing_the_whole_image(bank, episode):
+    cfg = DecideConfig(pointing=False, generator=False)
+    d = decide(episode.observation, episode.pointing, episode.grasp, bank, cfg)
+    w, h = episode.observation.size
+    x0, y0, x1, y1 = d.roi_box
+    assert x1 - x0 == max(w, h) and x0 <= 0 and y0 <= 0 and x1 >= w and y1 >= h
+    assert d.target_point is None and any("pointing" in n for n in d.notes)
+
+
+def test_without_rotation_score_alone(bank, episode):
+    d = decide(episode.observation, episode.pointing, episode.grasp, bank,
+               DecideConfig(rotation=False, candidate_config=LIGHT))
+    assert d.R_h is None
+    assert d.chosen_index == int(np.argmax([c.score for c in d.candidates]))
+    direct = decide(episode.observation, episode.pointing, episode.grasp, bank,
+                    DecideConfig(rotation=False, generator=False))
+    np.testing.assert_allclose(direct.grasp.R, VIEW_ALIGNED)
+
+
+def test_without_grasp_gesture_image_retrieval_over_the_bank(bank, episode):
+    d = decide(episode.observation, episode.pointing, None, bank, DecideConfig(generator=False))
+    assert d.gesture_scores is None and d.R_h is None
+    assert len(d.retrieved_ids) == 12  # the whole bank, ranked by image similarity
+    assert d.image_scores == sorted(d.image_scores, reverse=True)
+    off = decide(episode.observation, episode.pointing, episode.grasp, bank,
+                 DecideConfig(grasp_gesture=False, rotation=False, generator=False, retrieval="image"))
+    assert off.gesture_scores is None and len(off.retrieved_ids) == 12
+
+
+def test_category_and_sql_filters_are_pushed_to_duckdb(bank, episode):
+    d = decide(episode.observation, episode.pointing, None, bank,
+               DecideConfig(retrieval="category", category="bottle", generator=False))
+    assert set(_task_of(bank, d.retrieved_ids)) == {"bottle.cap"}
+    d = decide(episode.observation, episode.pointing, episode.grasp, bank,
+               DecideConfig(where="hand_side = 'left'", generator=False))
+    assert set(_task_of(bank, d.retrieved_ids)) == {"mug.body"}
+    with pytest.raises(ValueError, match="no triplet"):
+        decide(episode.observation, episode.pointing, episode.grasp, bank,
+               DecideConfig(where="category = 'teapot'", generator=False))
+    with pytest.raises(ValueError, match="not a valid SQL predicate"):
+        decide(episode.observation, episode.pointing, episode.grasp, bank,
+               DecideConfig(where="no_such_column = 1", generator=False))
+    with pytest.raises(ValueError, match="category"):
+        DecideConfig(retrieval="category")
+
+
+def test_an_in_memory_memory_works_too(episode):
+    from membank import schema
+
+    memory = Memory.from_entries(entries_from_table(schema.rows_to_table(triplet_rows(1))))
+    d = decide(episode.observation, episode.pointing, episode.grasp, memory, DecideConfig(generator=False, top_k=2))
+    assert len(d.retrieved_ids) == 2 and d.grasp is not None
+    with pytest.raises(ValueError, match="SQL filters need a Bank"):
+        decide(episode.observation, episode.pointing, episode.grasp, memory, DecideConfig(where="true"))
