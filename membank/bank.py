@@ -82,7 +82,8 @@ class Bank:
         self.location = storage.resolve(root)
         self.root: Path | Location = self.location.local_path() if self.location.is_local else self.location
         self.manifest = manifest
-        self._ids: set[str] | None = None
+        self._ids: set[str] = set()
+        self._read_shards: set[str] = set()  # shard names whose ids are in _ids (shards never change)
 
     # ------------------------------------------------------------------ opening
     @classmethod
@@ -162,12 +163,12 @@ class Bank:
 
     # ------------------------------------------------------------------ writing
     def triplet_ids(self) -> set[str]:
-        """Every triplet_id already in the bank (cached after the first call)."""
-        if self._ids is None:
-            ids: set[str] = set()
-            for shard in self._shard_locations():
-                ids.update(_read_parquet(shard, columns=["triplet_id"]).column("triplet_id").to_pylist())
-            self._ids = ids
+        """Every triplet_id in the bank. Shards are immutable, so only shards not seen before are read
+        (another writer's new shards included)."""
+        for shard in self._shard_locations():
+            if shard.name not in self._read_shards:
+                self._ids.update(_read_parquet(shard, columns=["triplet_id"]).column("triplet_id").to_pylist())
+                self._read_shards.add(shard.name)
         return self._ids
 
     def append(self, table: pa.Table, run_id: str) -> AppendResult:
@@ -180,7 +181,6 @@ class Bank:
         _check_run_id(run_id)
         table = schema.validate_table(table)
         with self._locked():
-            self._ids = None  # another writer may have appended since we last looked
             existing = self.triplet_ids()
             ids = table.column("triplet_id").to_pylist()
             keep = [tid not in existing for tid in ids]
@@ -190,6 +190,7 @@ class Bank:
             if new.num_rows:
                 shard = self._write_shard(new, run_id)
                 existing.update(new.column("triplet_id").to_pylist())
+                self._read_shards.add(shard.name)
             self._record(run_id, appended=new, skipped=skipped, shard=shard)
         return AppendResult(new.num_rows, skipped, shard)
 
