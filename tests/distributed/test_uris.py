@@ -1,6 +1,8 @@
 import json
+from pathlib import Path
 
 import pyarrow.fs as pafs
+import pytest
 from distributed_clips import CLIPS, RUN_ID, assert_same_bank, bank_rows
 from typer.testing import CliRunner
 
@@ -10,11 +12,22 @@ from membank.ingest import jobs
 from membank.storage import Location
 
 
-def test_bank_on_a_non_local_filesystem(reference_bank, tmp_path):
-    # A SubTreeFileSystem is not a LocalFileSystem: the bank takes the object-store code paths
-    # (whole-object writes, no rename, no lock, DuckDB views over pyarrow datasets).
+@pytest.fixture(params=["subtree", "fsspec-memory"])
+def remote_place(request, tmp_path) -> tuple[Location, Path | None]:
+    """A non-local filesystem (the object-store code paths: whole-object writes, no rename, no lock, DuckDB
+    views over pyarrow datasets): a subtree of a local folder (files inspectable), or fsspec's in-memory
+    filesystem, which like S3 has no real folders."""
+    if request.param == "subtree":
+        return Location(pafs.SubTreeFileSystem(str(tmp_path), pafs.LocalFileSystem()), "remote-bank"), tmp_path
+    fsspec = pytest.importorskip("fsspec")
+    memory = fsspec.filesystem("memory")
+    memory.store.clear()
+    return Location(pafs.PyFileSystem(pafs.FSSpecHandler(memory)), f"/bucket/{tmp_path.name}"), None
+
+
+def test_bank_on_a_non_local_filesystem(reference_bank, remote_place):
     rows = Bank.open(reference_bank).read_triplets()
-    where = Location(pafs.SubTreeFileSystem(str(tmp_path), pafs.LocalFileSystem()), "remote-bank")
+    where, disk = remote_place
     bank = Bank.create(where)
     assert not bank.location.is_local and isinstance(bank.root, Location)
     first = bank.append(rows.slice(0, 2), "r1")
@@ -29,8 +42,10 @@ def test_bank_on_a_non_local_filesystem(reference_bank, tmp_path):
     assert con.execute("select count(*), count(distinct triplet_id) from triplets").fetchall() == [
         (rows.num_rows, rows.num_rows)]
     assert con.execute("select count(*) from bank").fetchall()[0][0] == rows.num_rows
-    on_disk = sorted(p.name for p in (tmp_path / "remote-bank" / "triplets").iterdir())
-    assert on_disk == ["part-r1-00000.parquet", "part-r1-00001.parquet"]  # no temp files left behind
+    names = sorted(x.name for x in (where / "triplets").iterdir())
+    assert names == ["part-r1-00000.parquet", "part-r1-00001.parquet"]  # no temp files left behind
+    if disk is not None:
+        assert sorted(p.name for p in (disk / "remote-bank" / "triplets").iterdir()) == names
 
 
 def test_cli_ray_engine_with_file_uris(ray_cluster, dataset, reference_bank, tmp_path):
