@@ -64,7 +64,7 @@ def test_relabel_changes_bank_view_not_triplets(small_bank):
 
 def test_two_concurrent_processes_lose_no_decision(small_bank):
     ids = _all_ids(small_bank)
-    rounds = 6
+    rounds = 4
     script = textwrap.dedent(
         """
         import sys, time

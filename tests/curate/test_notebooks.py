@@ -24,7 +24,7 @@ def _execute(name: str, workdir: Path, monkeypatch) -> nbformat.NotebookNode:
     return nb
 
 
-@pytest.mark.parametrize("name", ["01_build_and_inspect_bank.ipynb"])
+@pytest.mark.parametrize("name", ["01_build_and_inspect_bank.ipynb", "02_grasp_episode.ipynb"])
 def test_notebook_is_stored_without_outputs(name):
     nb = json.loads((NOTEBOOKS / name).read_text())
     for cell in nb["cells"]:
@@ -37,3 +37,11 @@ def test_notebook_01_builds_and_inspects_a_bank(workdir, monkeypatch):
     images = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs if "image/png" in o.get("data", {})]
     assert len(images) >= 2  # the distributions and the gallery
     assert (workdir / "bank.rrd").is_file()
+
+
+def test_notebook_02_runs_one_decision(workdir, monkeypatch):
+    nb = _execute("02_grasp_episode.ipynb", workdir, monkeypatch)
+    images = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs if "image/png" in o.get("data", {})]
+    assert len(images) >= 6  # observation, pointing, retrieval, transfer, grasp, before/after
+    text = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.outputs)
+    assert "outcome:" in text and "C^T =" in text
