@@ -16,18 +16,27 @@ def test_local_paths_and_file_uris_are_read_in_place(dataset):
         discover_roots(dataset / "nothere")
 
 
-@pytest.mark.parametrize("engine", ["local", "ray"])
-def test_a_dataset_on_a_non_local_filesystem_gives_the_same_bank(engine, request, dataset, reference_bank, tmp_path):
+@pytest.mark.parametrize(("engine", "workers", "storage"),
+                         [("local", 2, "subtree"), ("ray", 2, "subtree"), ("local", 1, "fsspec-memory")])
+def test_a_dataset_on_a_non_local_filesystem_gives_the_same_bank(engine, workers, storage, request, dataset,
+                                                                 reference_bank, tmp_path):
     if engine == "ray":
         request.getfixturevalue("ray_cluster")
-    # A SubTreeFileSystem is not local: clips are listed through pyarrow.fs and fetched one by one to scratch.
-    remote = Location(pafs.SubTreeFileSystem(str(dataset.parent), pafs.LocalFileSystem()), dataset.name)
+    # Not local filesystems: clips are listed through pyarrow.fs and fetched one by one to scratch. A subtree
+    # pickles to other processes; fsspec's in-memory filesystem (no real folders, like S3) lives in this one.
+    if storage == "subtree":
+        remote = Location(pafs.SubTreeFileSystem(str(dataset.parent), pafs.LocalFileSystem()), dataset.name)
+    else:
+        memory = pytest.importorskip("fsspec").filesystem("memory")
+        memory.store.clear()
+        remote = Location(pafs.PyFileSystem(pafs.FSSpecHandler(memory)), "/bucket/hoi4d")
+        pafs.copy_files(str(dataset), remote.path, pafs.LocalFileSystem(), remote.fs)
     roots = RemoteRoots.discover(remote)
     clips = jobs.select_clips(roots)
     assert sorted(str(c) for c in clips) == sorted([c for c, _ in CLIPS] + [BAD_CLIP])
     bank = tmp_path / "bank"
     summary = jobs.run_ingest(bank, roots, clips, jobs.IngestOptions(run_id=RUN_ID),
-                              engine=jobs.make_engine(2, engine=engine), progress=False)
+                              engine=jobs.make_engine(workers, engine=engine), progress=False)
     assert summary.clips_ok == len(CLIPS) and summary.io_seconds > 0
     assert_same_bank(bank, reference_bank)
     [(clip, stage, error)] = failures(bank)
