@@ -19,3 +19,6 @@ def register(app: typer.Typer) -> None:
     from pipeline.sim import synth_cli
 
     synth_cli.register(app)
+    from pipeline import embed_cli
+
+    embed_cli.register(app)

@@ -26,7 +26,6 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 from functools import lru_cache
-from pathlib import Path
 from typing import TYPE_CHECKING, Literal
 
 import numpy as np
@@ -178,11 +177,12 @@ def memory_for(bank: Bank | Memory, where: str | None = None, mirror: bool = Tru
         if where:
             raise ValueError("SQL filters need a Bank; this Memory was built in memory")
         return bank
-    root = Path(bank.root)
+    from membank.bank import CURATION_DIR
+
     state = tuple(sorted(p.name for p in bank.shards())) + tuple(
-        sorted(p.name for p in (root / "curation").glob("*.parquet"))
+        sorted(p.name for p in (bank.location / CURATION_DIR).glob("*.parquet"))
     )
-    key = (str(root.resolve()), state, where, mirror)
+    key = (str(bank.location), state, where, mirror)
     if key not in _MEMORIES:
         if len(_MEMORIES) >= 4:
             _MEMORIES.pop(next(iter(_MEMORIES)))

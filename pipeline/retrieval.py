@@ -16,10 +16,8 @@ evaluated by DuckDB when the index is built, e.g. ``where="category IN ('Mug', '
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -141,8 +139,15 @@ class GestureIndex:
         return self.ids[rows][top], scores[top]
 
 
-def query_bank(bank: Bank, columns: Sequence[str], where: str | None = None, ids: Sequence[str] | None = None):
-    """Columns of the bank's ``bank`` view as Arrow, filtered in DuckDB by a SQL predicate and/or ids."""
+def query_bank(
+    bank: Bank,
+    columns: Sequence[str],
+    where: str | None = None,
+    ids: Sequence[str] | None = None,
+    view: str = BANK_VIEW,
+) -> pa.Table:
+    """Columns of a bank view (default ``bank``: curation applied) as Arrow, filtered in DuckDB by a SQL
+    predicate and/or a list of triplet ids."""
     clauses = []
     params: list = []
     if where:
@@ -150,7 +155,7 @@ def query_bank(bank: Bank, columns: Sequence[str], where: str | None = None, ids
     if ids is not None:
         clauses.append("list_contains(?, triplet_id)")
         params.append(list(ids))
-    sql = f"SELECT {', '.join(columns)} FROM {BANK_VIEW}" + (f" WHERE {' AND '.join(clauses)}" if clauses else "")
+    sql = f"SELECT {', '.join(columns)} FROM {view}" + (f" WHERE {' AND '.join(clauses)}" if clauses else "")
     import duckdb
 
     con = bank.connect()
@@ -266,10 +271,6 @@ class Memory:
 
 
 def _stored_embeddings(bank: Bank, model: str, ids: Sequence[str]) -> dict[str, np.ndarray]:
-    from membank.bank import EMBEDDINGS_DIR
-
-    info_path = Path(bank.root) / EMBEDDINGS_DIR / model / "info.json"
-    info = json.loads(info_path.read_text()) if info_path.exists() else {}
     view = "embeddings_" + "".join(c if c.isalnum() or c == "_" else "_" for c in model)
     con = bank.connect()
     try:
@@ -280,8 +281,9 @@ def _stored_embeddings(bank: Bank, model: str, ids: Sequence[str]) -> dict[str, 
         con.close()
     if table.num_rows == 0:
         return {}
-    dim = info.get("dim") or len(table.column("vector")[0])
-    vectors = schema.fixed_array(table, "vector", (dim,))
+    # DuckDB may hand the column back as a variable-size list; every row has the same length.
+    flat = table.column("vector").combine_chunks().flatten().to_numpy(zero_copy_only=False)
+    vectors = flat.astype(np.float32).reshape(table.num_rows, -1)
     return dict(zip(table.column("triplet_id").to_pylist(), vectors, strict=True))
 
 
