@@ -301,7 +301,8 @@ class XCoreRobot:
         q_end = self.inverse_kinematics(T)
         if q_end is None:
             raise UnreachableError(f"Cartesian target {np.round(T[:3, 3], 3).tolist()} is out of the SR3's reach")
-        target = self.sdk.CartesianPosition(pose_to_xyzrpy(sr3.flange_pose_for_tcp(T)))
+        # MoveLCommand takes the [x, y, z, rx, ry, rz] list itself (as well as a CartesianPosition).
+        target = pose_to_xyzrpy(sr3.flange_pose_for_tcp(T))
         self._run(self.sdk.MoveLCommand(target, self._speed_mm(speed), self.zone_mm))
         if self.dry_run:
             self._virtual_q = q_end
