@@ -7,6 +7,7 @@ import pytest
 from pointing_scenes import INTRINSICS, Scene, finger_spheres, pointing_hand, render_depth
 from scipy.spatial.transform import Rotation
 
+from membank.camera import Intrinsics
 from membank.hand import (
     BONES,
     FINGERS,
@@ -252,3 +253,42 @@ def test_unknown_detector():
 def test_handpose_contract(hand_depth):
     kp, _ = hand_depth
     assert isinstance(HandPose(INTRINSICS.project(kp), kp, "right"), HandPose)
+
+
+def test_mediapipe_finds_the_synthetic_worlds_rendered_hand():
+    """MediaPipe's real landmark stage on the parametric hand rendered in PyBullet (skin-coloured capsules).
+
+    Capsules are not skin, so this bounds the plumbing (detection → pixels → lifting against the rendered
+    depth), not MediaPipe's accuracy on real hands. Handedness is not checked: capsules carry no palm/back
+    cue, which is what tells a right palm from a left back.
+    """
+    pytest.importorskip("pybullet")
+    import pybullet as p
+
+    from pipeline.hands import make_detector
+    from pipeline.sim.hand_model import HandModel
+    from pipeline.sim.hand_rig import HandRig
+    from pipeline.sim.render import Camera, render
+
+    K = Intrinsics(600.0, 600.0, 319.5, 239.5, 640, 480)
+    client = p.connect(p.DIRECT)
+    try:
+        camera = Camera.look_at(K, (0.0, -0.45, 0.0), (0.0, 0.0, 0.0))
+        model = HandModel()
+        rig = HandRig(client, model, "right")
+        wrist = np.eye(4)
+        wrist[:3, :3] = Rotation.from_euler("xyz", [90, 0, 180], degrees=True).as_matrix()
+        wrist[:3, 3] = [0.0, 0.0, -0.05]
+        kp = model.keypoints("open_palm", wrist, "right")
+        rig.set_keypoints(kp)
+        frame = render(client, camera)
+    finally:
+        p.disconnect(client)
+    color = frame.rgb.copy()
+    color[frame.body < 0] = (40, 60, 90)
+    with make_detector("mediapipe") as det:
+        hands = det.detect(Observation(color, frame.depth, K))
+    assert len(hands) == 1 and hands[0].score > 0.5
+    truth = camera.to_camera(kp)
+    assert np.linalg.norm(hands[0].keypoints_2d - K.project(truth), axis=1).mean() < 25
+    assert np.linalg.norm(hands[0].keypoints_3d - truth, axis=1).mean() < 0.06
