@@ -86,7 +86,7 @@ def log_annotations(rec: rr.RecordingStream, prefix: str = "") -> None:
         rr.AnnotationContext(
             [
                 rr.AnnotationInfo(id=0, label="background", color=(0, 0, 0, 0)),
-                rr.AnnotationInfo(id=OBJECT_CLASS, label="object", color=(40, 200, 255, 110)),
+                rr.AnnotationInfo(id=OBJECT_CLASS, label="object", color=(40, 200, 255, 140)),
             ]
         ),
         static=True,
@@ -160,7 +160,9 @@ def log_triplet(rec: rr.RecordingStream, row: dict, prefix: str = "", frame: np.
     points = np.asarray(row["contact_points"], np.float32).reshape(-1, 2)
     rec.log(
         _path(prefix, "crop/contact_points"),
-        rr.Points2D(points, radii=2.5, colors=CONTACT_COLOUR, labels=[str(i) for i in range(len(points))]),
+        # Labels (the point's index) show on hover: drawn, five of them hide the part they touch.
+        rr.Points2D(points, radii=2.5, colors=CONTACT_COLOUR, labels=[str(i) for i in range(len(points))],
+                    show_labels=False),
     )
     kp3 = np.asarray(row["keypoints_3d"], np.float32).reshape(hand.NUM_JOINTS, 3)
     log_skeleton(rec, _path(prefix, "hand/keypoints_3d"), kp3, radius=0.003)
