@@ -95,8 +95,14 @@ def _print_log(robot) -> None:
             typer.echo(f"  {record}")
 
 
+def _check_model(robot: str) -> None:
+    if robot.lower() != "sr3":
+        raise typer.BadParameter(f"--robot {robot!r}: only the Rokae SR3 ('sr3') is supported")
+
+
 @robot_app.command("rehearse")
 def rehearse(
+    robot_model: str = typer.Option("sr3", "--robot", help="Arm model; only the Rokae SR3 ('sr3')."),
     controller: str = typer.Option(SIM_IP, "--controller", help="'sim' (the simulated controller) or the SR3's IP."),
     dry_run: bool = typer.Option(False, "--dry-run", help="Log every command instead of sending it."),
     gripper: str = typer.Option("dh-xpanel", "--gripper", help="dh-xpanel | dh-serial | io."),
@@ -117,6 +123,7 @@ def rehearse(
     from pipeline.grasp import Grasp
     from pipeline.robot.execute import execute_grasp
 
+    _check_model(robot_model)
     if controller != SIM_IP and not dry_run:
         typer.confirm(f"Move the real SR3 at {controller}? The workspace must be clear", abort=True)
     client, box = None, None
@@ -168,6 +175,7 @@ def execute(
     grasp_json: Path = typer.Argument(..., help="A grasp.json from `membank grasp` (camera-frame grasp)."),
     t_base_cam: Path | None = typer.Option(
         None, "--T-base-cam", help="Camera → base calibration (JSON or .npy); default: the grasp file's base pose."),
+    robot_model: str = typer.Option("sr3", "--robot", help="Arm model; only the Rokae SR3 ('sr3')."),
     controller: str = typer.Option(..., "--controller", help="The SR3's IP, or 'sim' to rehearse."),
     dry_run: bool = typer.Option(False, "--dry-run", help="Log every command instead of sending it."),
     gripper: str = typer.Option("dh-xpanel", "--gripper", help="dh-xpanel | dh-serial | io."),
@@ -184,6 +192,7 @@ def execute(
     from pipeline.grasp import Grasp
     from pipeline.robot.execute import execute_grasp
 
+    _check_model(robot_model)
     try:
         record = json.loads(Path(grasp_json).read_text())
         g = record.get("grasp", record)

@@ -23,7 +23,7 @@ def test_info_prints_the_reference_numbers():
 
 
 def test_rehearse_picks_a_box_on_the_simulated_controller():
-    out = CliRunner().invoke(_app(), ["robot", "rehearse", "--controller", "sim"])
+    out = CliRunner().invoke(_app(), ["robot", "rehearse", "--robot", "sr3", "--controller", "sim"])
     assert out.exit_code == 0, out.output
     assert "outcome: success" in out.output
     assert "setPowerState(True)" in out.output and "MoveLCommand" in out.output
@@ -45,3 +45,8 @@ def test_execute_reads_a_grasp_json_and_refuses_an_unreachable_grasp(tmp_path):
     bad.write_text("{}")
     out = CliRunner().invoke(_app(), ["robot", "execute", str(bad), "--controller", "sim"])
     assert out.exit_code != 0 and "bad.json" in out.output
+
+
+def test_other_arms_are_refused():
+    out = CliRunner().invoke(_app(), ["robot", "rehearse", "--robot", "ur5", "--controller", "sim"])
+    assert out.exit_code != 0 and "only the Rokae SR3" in out.output
