@@ -14,7 +14,7 @@ GraspNet/GPD-style geometric sampling on the single-view cloud (shared/reference
    hold ≥ ``min_points`` points of one cluster (split at gaps a finger fits into); the grasp is
    re-centred on that cluster and its width = cluster extent + 2·margin ≤ the gripper's; both finger
    columns and the palm column (everything the hand passes through on its way in along the approach)
-   must be empty;
+   must be empty, and the camera must not see the fingertips as behind the observed surface;
 7. score = weighted antipodal alignment, point support, finger coverage, approach verticality,
    width margin (and the attention weight); greedy NMS (3 cm, 30°); with ``T_base_cam``, only grasps
    whose pose and pre-grasp the SR3 reaches (a batched IK screen); the best ``max_candidates``.
@@ -45,12 +45,12 @@ class CandidateConfig:
     voxel_size: float = 0.004
     min_range: float = 0.1
     max_range: float = 2.0
-    # Base-frame TCP box the grasp centres must lie in (used when the observation has T_base_cam).
+    # Base-frame box the cloud is cropped to (when the observation has T_base_cam).
     workspace_lower: tuple[float, float, float] = (-0.70, -0.70, -0.05)
     workspace_upper: tuple[float, float, float] = (0.70, 0.70, 0.80)
     table_distance: float = 0.008
     table_min_fraction: float = 0.15
-    normal_radius: float = 0.012
+    normal_radius: float = 0.024
     num_seeds: int = 64
     approach_tilts: tuple[float, ...] = (0.0, 30.0, 60.0)
     approach_azimuths: int = 6
@@ -139,7 +139,7 @@ def build_scene_cloud(
     pts, flags = _voxel_downsample(pts, flags, cfg.voxel_size)
 
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
-    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=cfg.normal_radius * 2, max_nn=24))
+    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=cfg.normal_radius, max_nn=24))
     pcd.orient_normals_towards_camera_location(np.zeros(3))
     normals = np.asarray(pcd.normals)
 
