@@ -544,7 +544,7 @@ def _knife(q):
 def _stapler(q):
     L, W = q["length"], q["width"]
     base = [box((0, 0, 0.008), (L / 2, W / 2, 0.008)), box((-L / 2 + 0.012, 0, 0.02), (0.012, W / 2, 0.012))]
-    lid = [box((0.01, 0, 0.027), (0.47 * L, 0.42 * W, 0.011))]
+    lid = [box((-0.01, 0, 0.027), (0.42 * L, 0.42 * W, 0.011))]
     grasps = [
         GraspTarget("lid", "power", site_frame((0, 0, 0.02), _DOWN, (1, 0, 0)), 0.02, (0, 0), (-0.4, 0.4), 1.0),
         GraspTarget(
