@@ -414,7 +414,11 @@ def import_robo_abc_cmd(
                                   show_default=False),
     bank_path: Path = typer.Argument(..., help="Bank to add to (created when missing).", show_default=False),
 ) -> None:
-    """Add a Robo-ABC memory folder to a bank (triplets need hands: from the sidecar of `membank export`)."""
+    """Add a Robo-ABC memory folder to a bank (triplets need hands: from the sidecar of `membank export`).
+
+    A bad entry (unreadable image, malformed or missing .txt, no hand in the sidecar) is reported and
+    skipped; the exit code is then 1.
+    """
     from membank import export
     from membank.bank import BankError
 
@@ -422,4 +426,9 @@ def import_robo_abc_cmd(
         result = export.import_robo_abc(folder, bank_path)
     except (ValueError, BankError) as exc:
         _fail(str(exc))
-    typer.echo(f"imported {result.appended} triplet(s) into {bank_path} ({result.skipped} already there)")
+    for problem in result.problems:
+        typer.echo(f"skipped: {problem}", err=True)
+    typer.echo(f"imported {result.appended} triplet(s) into {bank_path} ({result.skipped} already there, "
+               f"{len(result.problems)} skipped)")
+    if result.problems:
+        raise typer.Exit(code=1)

@@ -85,3 +85,11 @@ def test_export_import_verbs(small_bank, tmp_path, fmt):
         assert Bank.open(tmp_path / "back").manifest["counts"]["triplets"] == 8
     else:
         assert Bank.open(tmp_path / "out").manifest["counts"]["triplets"] == 8
+
+
+def test_import_reports_bad_entries_and_exits_1(small_bank, tmp_path):
+    _run("export", "robo-abc", small_bank.root, tmp_path / "out")
+    txt = sorted((tmp_path / "out").glob("*/*.txt"))[0]
+    txt.write_text("1.0;2.0\n")
+    out = _run("import", "robo-abc", tmp_path / "out", tmp_path / "back", code=1)
+    assert f"skipped: {txt}:1: expected 'x,y'" in out and "imported 11 triplet(s)" in out
