@@ -75,3 +75,20 @@ def test_cli_engine_option_errors(dataset, tmp_path):
     assert bad.exit_code == 2 and "--address needs --engine ray" in bad.output
     bad = runner.invoke(app, ["ingest", "hoi4d", "nosuch://x", "--out", str(tmp_path / "b")])
     assert bad.exit_code == 2 and "nosuch://x" in bad.output
+
+
+def test_cli_on_an_existing_cluster(ray_cluster, dataset, reference_bank, tmp_path):
+    """``--address``: a second driver process joins the session's cluster, and leaves it running."""
+    import subprocess
+    import sys
+
+    address = ray_cluster.get_runtime_context().gcs_address
+    bank = tmp_path / "bank"
+    code = "import sys; from membank.cli import main; sys.argv = ['membank', *sys.argv[1:]]; main()"
+    args = ["ingest", "hoi4d", str(dataset), "--out", str(bank), "--engine", "ray", "--address", address,
+            "--run-id", RUN_ID, "--no-progress"]
+    done = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 1, done.stderr[-2000:]
+    assert "ray engine, 2 workers" in done.stderr and f"{len(CLIPS)} ok" in done.stdout
+    assert_same_bank(bank, reference_bank)
+    assert ray_cluster.cluster_resources().get("CPU") == 2  # the cluster outlives the job that joined it
