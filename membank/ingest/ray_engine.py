@@ -111,7 +111,8 @@ class RayEngine:
             try:
                 ray.init(**kwargs)
             except ConnectionError as exc:
-                raise ConnectionError(f"cannot reach the Ray cluster at {address!r}: {exc}") from exc
+                where = f"the Ray cluster at {address!r}" if address else "the local Ray cluster it started"
+                raise ConnectionError(f"cannot reach {where}: {exc}") from exc
         cluster_cpus = int(ray.cluster_resources().get("CPU", 1))
         self.workers = workers or max(1, cluster_cpus)
         self._remote = ray.remote(_run_item).options(
