@@ -124,10 +124,10 @@ def view(
         blueprint = viz.neighbours_blueprint(*viz.neighbour_panels(hits))
     else:
         try:
-            table = viz.query_rows(bank, where, limit)
+            total = viz.count_rows(bank, where, limit)
         except ValueError as exc:
             _fail(str(exc))
-        if table.num_rows == 0:
+        if total == 0:
             _fail(f"no triplets in bank {bank.root} match {where!r}" if where else f"bank {bank.root} is empty")
         blueprint = viz.bank_blueprint(with_source=loader is not None)
     if save is not None:
@@ -143,8 +143,8 @@ def view(
         viz.log_neighbours(rec, bank, neighbours, hits)
         what = f"triplet {neighbours} and {len(hits)} gesture neighbour(s)"
     else:
-        found = viz.log_bank(rec, table, loader, progress=table.num_rows > 200)
-        what = f"{table.num_rows} triplet(s)" + (f", {found} with their source frame" if loader else "")
+        logged, found = viz.log_bank(rec, viz.iter_rows(bank, where, limit), loader, total, progress=total > 200)
+        what = f"{logged} triplet(s)" + (f", {found} with their source frame" if loader else "")
     rec.flush()
     if save is not None:
         rec.disconnect()

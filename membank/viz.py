@@ -17,7 +17,7 @@ Timelines: ``triplet`` (row number of the view) and, when the clip is at hand, `
 from __future__ import annotations
 
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -229,24 +229,59 @@ def neighbours_blueprint(prefixes: Sequence[str], titles: Sequence[str]) -> rrb.
     )
 
 
+def _view_sql(con, where: str | None, limit: int | None, order_by: str = "triplet_id") -> str:
+    available = {r[0] for r in con.execute("describe bank").fetchall()}
+    cols = [c for c in (*VIEW_COLUMNS, "split") if c in available]
+    sql = f"select {', '.join(cols)} from bank"
+    if where:
+        sql += f" where {where}"
+    sql += f" order by {order_by}"
+    if limit is not None:
+        sql += f" limit {int(limit)}"
+    return sql
+
+
+def _bad_where(bank: Bank, exc: Exception) -> ValueError:
+    return ValueError(f"bad --where for bank {bank.root}: {exc}")
+
+
 def query_rows(
     bank: Bank, where: str | None = None, limit: int | None = None, order_by: str = "triplet_id"
 ) -> pa.Table:
-    """Rows of the ``bank`` view for viewing: ``where`` is a DuckDB SQL condition over its columns."""
+    """Rows of the ``bank`` view for viewing, as one table: ``where`` is a DuckDB SQL condition over its columns.
+    For whole banks use :func:`iter_rows`, which holds one batch in memory at a time."""
     con = bank.connect()
     try:
-        available = {r[0] for r in con.execute("describe bank").fetchall()}
-        cols = [c for c in (*VIEW_COLUMNS, "split") if c in available]
-        sql = f"select {', '.join(cols)} from bank"
-        if where:
-            sql += f" where {where}"
-        sql += f" order by {order_by}"
-        if limit is not None:
-            sql += f" limit {int(limit)}"
         try:
-            return con.sql(sql).to_arrow_table()
+            return con.sql(_view_sql(con, where, limit, order_by)).to_arrow_table()
         except Exception as exc:  # duckdb raises several error classes; all mean the same to the user here
-            raise ValueError(f"bad --where for bank {bank.root}: {exc}") from exc
+            raise _bad_where(bank, exc) from exc
+    finally:
+        con.close()
+
+
+def count_rows(bank: Bank, where: str | None = None, limit: int | None = None) -> int:
+    """How many rows :func:`iter_rows` would give (``ValueError`` for a bad ``where``)."""
+    con = bank.connect()
+    try:
+        try:
+            return con.execute(f"select count(*) from ({_view_sql(con, where, limit)})").fetchall()[0][0]
+        except Exception as exc:  # duckdb's parser/binder errors
+            raise _bad_where(bank, exc) from exc
+    finally:
+        con.close()
+
+
+def iter_rows(bank: Bank, where: str | None = None, limit: int | None = None, batch_size: int = 128) -> Iterator[dict]:
+    """The rows of :func:`query_rows` one by one, read ``batch_size`` at a time (crops make rows big)."""
+    con = bank.connect()
+    try:
+        try:
+            reader = con.sql(_view_sql(con, where, limit)).to_arrow_reader(batch_size)
+        except Exception as exc:  # duckdb's parser/binder errors
+            raise _bad_where(bank, exc) from exc
+        for batch in reader:
+            yield from batch.to_pylist()
     finally:
         con.close()
 
@@ -279,18 +314,21 @@ def new_recording(name: str = APPLICATION_ID) -> rr.RecordingStream:
 
 def log_bank(
     rec: rr.RecordingStream,
-    table: pa.Table,
+    rows: Iterable[dict],
     frame_loader: FrameLoader | None = None,
+    total: int | None = None,
     progress: bool = False,
-) -> int:
-    """Log every row of ``table`` as one step of the ``triplet`` timeline; returns how many frames were found."""
+) -> tuple[int, int]:
+    """Log each row (bank-view columns) as one step of the ``triplet`` timeline.
+
+    Returns (rows logged, rows whose source frame was found).
+    """
     log_annotations(rec)
-    frames = 0
-    rows = table.to_pylist()
+    frames = logged = 0
     if progress:
         from tqdm import tqdm
 
-        rows = tqdm(rows, desc="logging triplets", unit="triplet")
+        rows = tqdm(rows, total=total, desc="logging triplets", unit="triplet")
     for i, row in enumerate(rows):
         rec.set_time(TRIPLET_TIMELINE, sequence=i)
         frame = frame_loader(row) if frame_loader is not None else None
@@ -300,7 +338,8 @@ def log_bank(
         else:
             rec.disable_timeline(FRAME_TIMELINE)
         log_triplet(rec, row, frame=frame)
-    return frames
+        logged += 1
+    return logged, frames
 
 
 def neighbour_panels(neighbours: Sequence[tuple[str, float]]) -> tuple[list[str], list[str]]:
@@ -337,13 +376,13 @@ def save_view(
     frame_loader: FrameLoader | None = None,
 ) -> int:
     """Write the ``.rrd`` of the bank view (filtered by ``where``); returns the number of triplets logged."""
-    table = query_rows(bank, where, limit)
+    count_rows(bank, where, limit)  # a bad --where fails here, before the file is created
     rec = new_recording()
     rec.save(str(path), default_blueprint=bank_blueprint(with_source=frame_loader is not None))
-    log_bank(rec, table, frame_loader)
+    logged, _ = log_bank(rec, iter_rows(bank, where, limit), frame_loader)
     rec.flush()
     rec.disconnect()
-    return table.num_rows
+    return logged
 
 
 def clip_frame_loader(clips_root: str | Path) -> FrameLoader:

@@ -117,3 +117,11 @@ def test_view_with_clips_logs_the_real_source_frame(tmp_path):
     out = tmp_path / "v.rrd"
     viz.save_view(bank, out, frame_loader=viz.clip_frame_loader(root))
     assert {"source/frame", "source/crop_box"} <= set(_entity_steps(out))
+
+
+def test_iter_rows_streams_in_batches_in_order(small_bank):
+    rows = list(viz.iter_rows(small_bank, where="category <> 'Mug'", batch_size=3))
+    table = viz.query_rows(small_bank, where="category <> 'Mug'")
+    assert [r["triplet_id"] for r in rows] == table.column("triplet_id").to_pylist()
+    assert viz.count_rows(small_bank, where="category <> 'Mug'") == len(rows) == 8
+    assert viz.count_rows(small_bank, limit=5) == 5
