@@ -65,6 +65,8 @@ class SimSR3:
         if self._owns_client:
             p.setGravity(0, 0, -9.81, physicsClientId=self.client)
         self.geometry = gripper
+        self.T_flange_tcp = np.eye(4)
+        self.T_flange_tcp[2, 3] = gripper.tcp_offset
         self.speed = float(speed)
         self.T_world_base = np.eye(4) if T_world_base is None else np.asarray(T_world_base, dtype=np.float64)
         self.time_step = float(p.getPhysicsEngineParameters(physicsClientId=self.client)["fixedTimeStep"])
@@ -127,11 +129,7 @@ class SimSR3:
 
     def tcp_pose(self) -> np.ndarray:
         """``(4, 4)`` ``T_base_tcp`` from the measured joints."""
-        return sr3.forward_kinematics(self.joint_positions()) @ sr3.T_FLANGE_TCP
-
-    def base_to_world(self, T_base: np.ndarray) -> np.ndarray:
-        """A base-frame pose or point set (4, 4) expressed in the world."""
-        return self.T_world_base @ T_base
+        return sr3.forward_kinematics(self.joint_positions()) @ self.T_flange_tcp
 
     def step(self, n: int = 1) -> None:
         """Advance the shared simulation ``n`` steps."""
@@ -151,7 +149,7 @@ class SimSR3:
 
     def inverse_kinematics(self, T_base_tcp: np.ndarray, seed: np.ndarray | None = None) -> np.ndarray | None:
         seed = self.joint_positions() if seed is None else seed
-        return sr3.inverse_kinematics(sr3.flange_pose_for_tcp(T_base_tcp), seed)
+        return sr3.inverse_kinematics(sr3.flange_pose_for_tcp(T_base_tcp, self.T_flange_tcp), seed)
 
     def stop(self) -> None:
         self._hold_arm(self.joint_positions())
@@ -196,7 +194,7 @@ class SimSR3:
     def plan_linear(self, T_base_tcp: np.ndarray, seed: np.ndarray | None = None) -> np.ndarray:
         """``(K, 6)`` joint waypoints of a straight TCP line from the current (or ``seed``) configuration to
         ``T_base_tcp`` (see :func:`pipeline.robot.sr3.line_waypoints`)."""
-        return sr3.line_waypoints(self.joint_positions() if seed is None else seed, T_base_tcp)
+        return sr3.line_waypoints(self.joint_positions() if seed is None else seed, T_base_tcp, self.T_flange_tcp)
 
     def _hold_arm(self, q: np.ndarray) -> None:
         self._p.setJointMotorControlArray(

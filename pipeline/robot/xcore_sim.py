@@ -274,7 +274,7 @@ class SimController:
                     self._active = self.robot.joint_path(q, speed_fraction=frac)
                 else:
                     T_flange = np.asarray(cmd.target.pos).reshape(4, 4)
-                    self._active = self.robot.linear_path(T_flange @ sr3.T_FLANGE_TCP, self._speed(cmd) / 1000)
+                    self._active = self.robot.linear_path(T_flange @ self.robot.T_flange_tcp, self._speed(cmd) / 1000)
                 self._cursor = 0
                 return True
             except ValueError as exc:
