@@ -185,3 +185,32 @@ def test_execute_grasp_refuses_out_of_reach_grasps_before_the_controller_hears_a
     result = execute_grasp(arm, gripper, top_down([0.66, 0.3, 0.05]), T_BASE_CAM)
     assert result.outcome == "refused" and "reach" in result.message
     assert controller.calls[sent:] == ["jointPos"]  # the plan read where the arm is; nothing else
+
+
+def test_the_simulated_controller_enforces_modes_and_power_like_the_sdk(controller):
+    sdk = xcore_sim
+    robot = sdk.xMateRobot(IP)
+    ec = {"ec": 99, "stale": True}
+    robot.setPowerState(True, ec)  # manual mode: refused
+    assert ec["ec"] == sdk.EC_WRONG_MODE and "automatic" in ec["message"] and "stale" not in ec
+    robot.setOperateMode(sdk.OperateMode.automatic, ec)
+    robot.setPowerState(True, ec)
+    assert ec == {"ec": 0, "message": ""} and robot.powerState(ec) == sdk.PowerState.on
+    robot.moveAppend([sdk.MoveAbsJCommand(list(sr3.HOME_Q))], sdk.PyString(), ec)  # no NRT mode yet
+    assert ec["ec"] == sdk.EC_WRONG_MODE
+    robot.setMotionControlMode(sdk.MotionControlMode.NrtCommandMode, ec)
+    mixed = [sdk.MoveAbsJCommand(list(sr3.HOME_Q)), sdk.MoveLCommand([0.4, 0.0, 0.4, np.pi, 0.0, 0.0])]
+    robot.moveAppend(mixed, sdk.PyString(), ec)
+    assert ec["ec"] == sdk.EC_BAD_ARGUMENT  # one command type per call
+    target = sr3.HOME_Q + [0.2, 0, 0, 0, 0, 0]
+    robot.moveAppend([sdk.MoveAbsJCommand(list(target), 200, 0)], sdk.PyString(), ec)
+    robot.moveStart(ec)
+    states = [robot.operationState(ec) for _ in range(200)]
+    assert states[0] == sdk.OperationState.moving and states[-1] == sdk.OperationState.idle
+    np.testing.assert_allclose(robot.jointPos(ec), target, atol=5e-3)
+    assert robot.queryEventInfo(sdk.Event.moveExecution, ec)["reachTarget"] is True
+    controller.emergency_stop()
+    robot.setPowerState(True, ec)
+    assert ec["ec"] == sdk.EC_ESTOP and robot.powerState(ec) == sdk.PowerState.estop
+    robot.recoverState(1, ec)
+    assert robot.powerState(ec) == sdk.PowerState.off
