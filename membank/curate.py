@@ -267,9 +267,7 @@ def find_duplicates(
     model = _descriptor_name(bank, embedding)
     con = bank.connect()
     try:
-        # Reading the PNG bytes is cheap next to decoding them, which only triplets with a gesture twin need.
-        columns = "triplet_id, gesture" + (", image" if model == IMAGE_DESCRIPTOR else "")
-        base = con.sql(f"select {columns} from bank order by triplet_id").to_arrow_table()
+        base = con.sql("select triplet_id, gesture from bank order by triplet_id").to_arrow_table()
     finally:
         con.close()
     ids = base.column("triplet_id").to_pylist()
@@ -287,11 +285,8 @@ def find_duplicates(
     if len(involved) == 0:
         return [], model
     inv_ids = [ids[i] for i in involved]
-    if model == IMAGE_DESCRIPTOR:
-        images = base.column("image")
-        desc = np.stack([image_descriptor(images[int(i)].as_py()) for i in involved])
-    else:
-        desc = _embedding_matrix(bank, model, inv_ids)
+    thumbnails = model == IMAGE_DESCRIPTOR
+    desc = _thumbnail_matrix(bank, inv_ids) if thumbnails else _embedding_matrix(bank, model, inv_ids)
     g_inv = gest[involved]
     edges_i, edges_j = [], []
     for block, d2 in _blocked_sq_distances(g_inv, g_inv):
@@ -330,6 +325,25 @@ def _blocked_sq_distances(a: np.ndarray, b: np.ndarray):
         rows = np.arange(start, min(start + _BLOCK, len(a)))
         blk = a[rows]
         yield rows, np.maximum((blk**2).sum(axis=1)[:, None] + sq_b[None, :] - 2.0 * blk @ b.T, 0.0)
+
+
+def _thumbnail_matrix(bank: Bank, ids: list[str], batch_size: int = 256) -> np.ndarray:
+    """``(len(ids), 768)`` :func:`image_descriptor` of each triplet, in ``ids`` order; crops are read a batch
+    at a time, so memory holds descriptors, not images."""
+    position = {t: i for i, t in enumerate(ids)}
+    out = np.zeros((len(ids), 3 * _THUMB_SIZE**2), np.float32)
+    con = bank.connect()
+    try:
+        con.register("_wanted", pa.table({"triplet_id": pa.array(ids, pa.string())}))
+        reader = con.sql("select b.triplet_id, b.image from bank b join _wanted using (triplet_id)").to_arrow_reader(
+            batch_size
+        )
+        for batch in reader:
+            for tid, png in zip(batch.column(0).to_pylist(), batch.column(1).to_pylist(), strict=True):
+                out[position[tid]] = image_descriptor(png)
+    finally:
+        con.close()
+    return out
 
 
 def _embedding_matrix(bank: Bank, model: str, ids: list[str]) -> np.ndarray:
