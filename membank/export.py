@@ -17,6 +17,8 @@ from __future__ import annotations
 import datetime as dt
 import os
 import re
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -78,14 +80,22 @@ def _ensure_empty(out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
 
 
-def _bank_rows(bank: Bank, where: str | None) -> pa.Table:
+# Rows per batch when streaming the bank view out (crops make rows ~100 KB each).
+BATCH_ROWS = 256
+
+
+@contextmanager
+def _bank_reader(bank: Bank, where: str | None) -> Iterator[pa.RecordBatchReader]:
+    """A reader over the ``bank`` view's rows (``where`` filters), ``BATCH_ROWS`` at a time, by triplet id.
+    A bad ``where`` is a ``ValueError`` here, before anything is written."""
     con = bank.connect()
     try:
         sql = "select * from bank" + (f" where {where}" if where else "") + " order by triplet_id"
         try:
-            return con.sql(sql).to_arrow_table()
+            reader = con.sql(sql).to_arrow_reader(BATCH_ROWS)
         except Exception as exc:  # duckdb's parser/binder errors: a bad --where
             raise ValueError(f"bad --where for bank {bank.root}: {exc}") from exc
+        yield reader
     finally:
         con.close()
 
@@ -99,26 +109,33 @@ def _write_atomic(path: Path, data: bytes) -> None:
 def export_robo_abc(bank: Bank, out: str | os.PathLike, where: str | None = None) -> int:
     """Write the ``bank`` view's rows (``where`` filters) in Robo-ABC's memory layout; returns the count."""
     out = Path(out)
-    table = _bank_rows(bank, where)
-    _ensure_empty(out)
-    keys = []
-    points = schema.contact_points(table)
-    for i, (tid, category, image) in enumerate(
-        zip(table.column("triplet_id").to_pylist(), table.column("category").to_pylist(),
-            table.column("image").to_pylist(), strict=True)
-    ):
-        folder = robo_abc_name(category)
-        name = f"{folder}_{tid}"
-        (out / folder).mkdir(exist_ok=True)
-        _write_atomic(out / ROBO_ABC_IMAGE.format(folder=folder, name=name), image)
-        _write_atomic(out / ROBO_ABC_POINTS.format(folder=folder, name=name), format_points(points[i]).encode())
-        keys.append(f"{folder}/{name}")
-    sidecar = table.drop_columns([c for c in _SIDECAR_DROPS if c in table.column_names])
-    sidecar = sidecar.append_column(ROBO_ABC_KEY, pa.array(keys, pa.string()))
-    tmp = out / f".{ROBO_ABC_SIDECAR}.tmp"
-    pq.write_table(sidecar, tmp, compression="zstd")
+    with _bank_reader(bank, where) as reader:
+        _ensure_empty(out)
+        drops = [c for c in _SIDECAR_DROPS if c in reader.schema.names]
+        sidecar_schema = pa.schema([f for f in reader.schema if f.name not in drops]).append(
+            pa.field(ROBO_ABC_KEY, pa.string())
+        )
+        tmp = out / f".{ROBO_ABC_SIDECAR}.tmp"
+        n = 0
+        with pq.ParquetWriter(tmp, sidecar_schema, compression="zstd") as sidecar:
+            for batch in reader:
+                table = pa.Table.from_batches([batch])
+                keys = []
+                points = schema.contact_points(table)
+                columns = (table.column(c).to_pylist() for c in ("triplet_id", "category", "image"))
+                for i, (tid, category, image) in enumerate(zip(*columns, strict=True)):
+                    folder = robo_abc_name(category)
+                    name = f"{folder}_{tid}"
+                    (out / folder).mkdir(exist_ok=True)
+                    _write_atomic(out / ROBO_ABC_IMAGE.format(folder=folder, name=name), image)
+                    _write_atomic(out / ROBO_ABC_POINTS.format(folder=folder, name=name),
+                                  format_points(points[i]).encode())
+                    keys.append(f"{folder}/{name}")
+                rows = table.drop_columns(drops).append_column(ROBO_ABC_KEY, pa.array(keys, pa.string()))
+                sidecar.write_table(rows.cast(sidecar_schema))
+                n += table.num_rows
     os.replace(tmp, out / ROBO_ABC_SIDECAR)
-    return table.num_rows
+    return n
 
 
 @dataclass
@@ -205,19 +222,24 @@ def export_parquet(bank: Bank, out: str | os.PathLike, where: str | None = None)
     from membank import curate
 
     out = Path(out)
-    table = _bank_rows(bank, where)
-    if out.exists() and any(out.iterdir()):
-        raise ValueError(f"{out} exists and is not an empty folder; refusing to write a bank there")
-    try:
-        new = Bank.create(out)
-    except BankError as exc:
-        raise ValueError(str(exc)) from exc
-    splits = table.column("split").to_pylist() if "split" in table.column_names else []
-    rows = table.drop_columns(["split"]) if "split" in table.column_names else table
     run_id = "export-" + dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%S%f")
-    new.append(rows, run_id)
+    ids: list[str] = []
+    splits: list[str | None] = []
+    with _bank_reader(bank, where) as reader:
+        if out.exists() and any(out.iterdir()):
+            raise ValueError(f"{out} exists and is not an empty folder; refusing to write a bank there")
+        try:
+            new = Bank.create(out)
+        except BankError as exc:
+            raise ValueError(str(exc)) from exc
+        for batch in reader:
+            table = pa.Table.from_batches([batch])
+            if "split" in table.column_names:
+                splits += table.column("split").to_pylist()
+                table = table.drop_columns(["split"])
+            ids += table.column("triplet_id").to_pylist()
+            new.append(table, run_id)  # one shard per batch
     new.record_run(run_id, exported_from=str(bank.root), where=where)
-    ids = rows.column("triplet_id").to_pylist()
     carried = [curate.Decision(t, "relabel", f"carried over from {bank.root}", curate.SPLIT_FIELD, s)
                for t, s in zip(ids, splits, strict=False) if s is not None]
     curate.record(new, carried, "export-splits", author="membank export", check_ids=False)
@@ -227,12 +249,14 @@ def export_parquet(bank: Bank, out: str | os.PathLike, where: str | None = None)
         for model in bank.embedding_models():
             view = "embeddings_" + re.sub(r"\W", "_", model)
             emb = con.sql(f'select e.* from "{view}" e join _wanted using (triplet_id) order by triplet_id')
-            emb_table = emb.to_arrow_table()
             folder = out / EMBEDDINGS_DIR / model
             folder.mkdir(parents=True, exist_ok=True)
             tmp = folder / ".part-00000.parquet.tmp"
-            pq.write_table(emb_table, tmp)
+            reader = emb.to_arrow_reader(4096)
+            with pq.ParquetWriter(tmp, reader.schema) as writer:
+                for batch in reader:
+                    writer.write_batch(batch)
             os.replace(tmp, folder / "part-00000.parquet")
     finally:
         con.close()
-    return rows.num_rows
+    return len(ids)

@@ -111,3 +111,13 @@ def test_parquet_export_is_a_filtered_self_contained_bank(tmp_path, rng):
     assert got == want and all(s is not None for _, s in got)
     assert [e[0] for e in emb] == [g[0] for g in got]
     np.testing.assert_allclose(emb[0][1], vecs[ids.index(emb[0][0])])
+
+
+def test_exports_stream_in_batches(small_bank, tmp_path, monkeypatch):
+    monkeypatch.setattr(export, "BATCH_ROWS", 5)  # 12 rows → batches of 5, 5, 2
+    assert export.export_robo_abc(small_bank, tmp_path / "abc") == 12
+    assert pq.read_table(tmp_path / "abc" / export.ROBO_ABC_SIDECAR).num_rows == 12
+    assert export.import_robo_abc(tmp_path / "abc", tmp_path / "back").appended == 12
+    assert export.export_parquet(small_bank, tmp_path / "copy") == 12
+    copy = Bank.open(tmp_path / "copy")
+    assert len(copy.shards()) == 3 and copy.manifest["counts"]["triplets"] == 12
