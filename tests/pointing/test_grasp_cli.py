@@ -32,7 +32,7 @@ def bank(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def capture(tmp_path_factory):
-    """A rendered scene (no hands in it), its intended part, and the two gestures as keypoint files."""
+    """A rendered cluttered scene (no hands in it), its intended part, and the two gestures as keypoint files."""
     from pipeline.hands import write_keypoints_file
     from pipeline.sim.gestures import GRASP_SHOW_OFFSET, GestureNoise, grasp_gesture, pointing_gesture
     from pipeline.sim.hand_model import HandModel
@@ -42,7 +42,7 @@ def capture(tmp_path_factory):
     d = tmp_path_factory.mktemp("grasp_capture")
     task = load_tasks()[TASK]
     rng = np.random.default_rng(3)
-    scene = build_scene(task, "single", rng, SceneConfig(with_robot=False))
+    scene = build_scene(task, "clutter", rng, SceneConfig(with_robot=False))
     try:
         obs, frame = scene.observe()
         part = scene.part_mask(frame)
@@ -69,7 +69,8 @@ def capture(tmp_path_factory):
     (d / "cam.json").write_text(json.dumps({"T_base_cam": T.tolist()}))
     write_keypoints_file(d / "pointing.json", [pointing])
     write_keypoints_file(d / "gesture.json", [gesture])
-    return {"dir": d, "obs": obs, "part": part, "object": obj, "target": p_cam, "R": T[:3, :3].T @ R}
+    return {"dir": d, "obs": obs, "part": part, "object": obj, "target": p_cam, "R": T[:3, :3].T @ R,
+            "others": [m for name, m in obs.object_masks.items() if name != task.category]}
 
 
 def test_grasp_end_to_end(bank, capture, tmp_path):
@@ -82,17 +83,23 @@ def test_grasp_end_to_end(bank, capture, tmp_path):
                   "--T-base-cam", d / "cam.json", "--out", out, "--rrd", rrd)
     assert res.exit_code == 0, res.output
     report = json.loads(out.read_text())
-    # The pointing ray lands on the intended part.
+    # The pointing ray lands on the intended part (seen from the user, the handle's near side can come
+    # before the point aimed at, so p* is only required to be on the part, near that point).
     u, v = np.rint(report["pointing"]["pixel"]).astype(int)
     assert capture["part"][v, u]
-    assert np.linalg.norm(np.array(report["pointing"]["point"]) - capture["target"]) < 0.01
-    # The grasp is on the pointed object: its centre lies within 3 cm of the object's surface points.
+    assert np.linalg.norm(np.array(report["pointing"]["point"]) - capture["target"]) < 0.04
+    # The grasp is on the pointed object: its centre lies within 3 cm of that object's surface points and
+    # nearer to them than to any of the 2–5 other objects on the table.
     obs = capture["obs"]
     from membank.camera import depth_to_points
 
-    cloud = depth_to_points(obs.depth, obs.intrinsics)[capture["object"]]
+    cloud = depth_to_points(obs.depth, obs.intrinsics)
     t = np.array(report["grasp"]["t"])
-    assert np.linalg.norm(cloud - t, axis=1).min() < 0.03
+    near = np.linalg.norm(cloud[capture["object"]] - t, axis=1).min()
+    assert near < 0.03
+    assert capture["others"]
+    for other in capture["others"]:
+        assert np.linalg.norm(cloud[other] - t, axis=1).min() > near
     assert report["retrieved"] and report["retrieved"][0]["triplet_id"]
     assert len(report["transferred_points"]) >= 1
     assert set(report["timings"]) >= {"load", "hands"}
