@@ -145,47 +145,64 @@ class ImportResult:
     problems: list[str] = field(default_factory=list)
 
 
-def read_robo_abc(folder: str | os.PathLike) -> tuple[pa.Table, list[str]]:
-    """Triplet rows rebuilt from a Robo-ABC folder with its sidecar, and the entries that could not be.
+@dataclass
+class RoboAbcFolder:
+    """A Robo-ABC memory folder with its sidecar, checked: entry keys ('<Category>/<name>') and the
+    sidecar's rows (no images: small) by key."""
 
-    Each problem names the file and what is wrong; it does not stop the other entries.
-    """
-    root = Path(folder)
-    if not root.is_dir():
-        raise ValueError(f"{root} is not a folder")
-    entries = sorted(p.relative_to(root).with_suffix("").as_posix() for p in root.glob("*/*.png"))
-    if not entries:
-        raise ValueError(f"{root} holds no <category>/<name>.png entries: not a Robo-ABC memory folder")
-    sidecar_path = root / ROBO_ABC_SIDECAR
-    if not sidecar_path.is_file():
-        raise ValueError(
-            f"{root} has no {ROBO_ABC_SIDECAR}: Robo-ABC memories carry no hand, and a triplet needs one "
-            "(grasp gesture); only folders written by `membank export robo-abc` can be imported"
-        )
-    try:
-        sidecar = pq.read_table(sidecar_path)
-    except (pa.ArrowInvalid, OSError) as exc:
-        raise ValueError(f"{sidecar_path} is not a readable Parquet file: {exc}") from exc
-    if ROBO_ABC_KEY not in sidecar.column_names:
-        raise ValueError(f"{sidecar_path} has no '{ROBO_ABC_KEY}' column")
-    index = {key: i for i, key in enumerate(sidecar.column(ROBO_ABC_KEY).to_pylist())}
-    problems, rows = [], []
-    meta_rows = sidecar.drop_columns([ROBO_ABC_KEY]).to_pylist()
-    for key in entries:
-        png = root / f"{key}.png"
-        txt = root / f"{key}.txt"
-        if key not in index:
-            problems.append(f"{png}: not in {ROBO_ABC_SIDECAR} (no hand for it)")
-            continue
+    root: Path
+    entries: list[str]
+    meta: dict[str, dict]
+
+    @classmethod
+    def open(cls, folder: str | os.PathLike) -> RoboAbcFolder:
+        """Check the folder and read its sidecar; ``ValueError`` naming what is wrong."""
+        root = Path(folder)
+        if not root.is_dir():
+            raise ValueError(f"{root} is not a folder")
+        entries = sorted(p.relative_to(root).with_suffix("").as_posix() for p in root.glob("*/*.png"))
+        if not entries:
+            raise ValueError(f"{root} holds no <category>/<name>.png entries: not a Robo-ABC memory folder")
+        sidecar_path = root / ROBO_ABC_SIDECAR
+        if not sidecar_path.is_file():
+            raise ValueError(
+                f"{root} has no {ROBO_ABC_SIDECAR}: Robo-ABC memories carry no hand, and a triplet needs one "
+                "(grasp gesture); only folders written by `membank export robo-abc` can be imported"
+            )
         try:
-            row = _entry_row(png, txt, meta_rows[index[key]])
-        except ValueError as exc:
-            problems.append(str(exc))
-            continue
-        rows.append(row)
-    missing = sorted(set(index) - set(entries))
-    problems += [f"{root / key}.png: listed in {ROBO_ABC_SIDECAR} but missing" for key in missing]
-    return (schema.rows_to_table(rows) if rows else schema.empty_table()), problems
+            sidecar = pq.read_table(sidecar_path)
+        except (pa.ArrowInvalid, OSError) as exc:
+            raise ValueError(f"{sidecar_path} is not a readable Parquet file: {exc}") from exc
+        if ROBO_ABC_KEY not in sidecar.column_names:
+            raise ValueError(f"{sidecar_path} has no '{ROBO_ABC_KEY}' column")
+        keys = sidecar.column(ROBO_ABC_KEY).to_pylist()
+        return cls(root, entries, dict(zip(keys, sidecar.drop_columns([ROBO_ABC_KEY]).to_pylist(), strict=True)))
+
+    def batches(self, problems: list[str], batch_rows: int | None = None) -> Iterator[pa.Table]:
+        """Triplet tables of up to ``batch_rows`` (default :data:`BATCH_ROWS`) rebuilt entries.
+
+        Entries that cannot be rebuilt are appended to ``problems`` (file and reason each) and skipped; they
+        never stop the others.
+        """
+        size = batch_rows or BATCH_ROWS
+        rows = []
+        for key in self.entries:
+            png, txt = self.root / f"{key}.png", self.root / f"{key}.txt"
+            if key not in self.meta:
+                problems.append(f"{png}: not in {ROBO_ABC_SIDECAR} (no hand for it)")
+                continue
+            try:
+                rows.append(_entry_row(png, txt, self.meta[key]))
+            except ValueError as exc:
+                problems.append(str(exc))
+                continue
+            if len(rows) == size:
+                yield schema.rows_to_table(rows)
+                rows = []
+        if rows:
+            yield schema.rows_to_table(rows)
+        missing = sorted(set(self.meta) - set(self.entries))
+        problems += [f"{self.root / key}.png: listed in {ROBO_ABC_SIDECAR} but missing" for key in missing]
 
 
 def _entry_row(png: Path, txt: Path, meta: dict) -> dict:
@@ -206,14 +223,19 @@ def _entry_row(png: Path, txt: Path, meta: dict) -> dict:
 
 
 def import_robo_abc(folder: str | os.PathLike, bank_path: str | os.PathLike) -> ImportResult:
-    """Add the entries of a Robo-ABC folder (with sidecar) to the bank at ``bank_path`` (created if missing)."""
-    table, problems = read_robo_abc(folder)
+    """Add the entries of a Robo-ABC folder (with sidecar) to the bank at ``bank_path`` (created if missing),
+    one shard per batch of entries."""
+    memory = RoboAbcFolder.open(folder)
     path = Path(bank_path)
     bank = Bank.open(path) if (path / "manifest.json").exists() else Bank.create(path)
     run_id = "import-robo-abc-" + dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%S%f")
-    result = bank.append(table, run_id)
-    bank.record_run(run_id, imported_from=str(Path(folder).resolve()), problems=problems)
-    return ImportResult(result.appended, result.skipped, problems)
+    problems: list[str] = []
+    appended = skipped = 0
+    for table in memory.batches(problems):
+        result = bank.append(table, run_id)
+        appended, skipped = appended + result.appended, skipped + result.skipped
+    bank.record_run(run_id, imported_from=str(memory.root.resolve()), problems=problems)
+    return ImportResult(appended, skipped, problems)
 
 
 def export_parquet(bank: Bank, out: str | os.PathLike, where: str | None = None) -> int:

@@ -118,6 +118,7 @@ def test_exports_stream_in_batches(small_bank, tmp_path, monkeypatch):
     assert export.export_robo_abc(small_bank, tmp_path / "abc") == 12
     assert pq.read_table(tmp_path / "abc" / export.ROBO_ABC_SIDECAR).num_rows == 12
     assert export.import_robo_abc(tmp_path / "abc", tmp_path / "back").appended == 12
+    assert len(Bank.open(tmp_path / "back").shards()) == 3
     assert export.export_parquet(small_bank, tmp_path / "copy") == 12
     copy = Bank.open(tmp_path / "copy")
     assert len(copy.shards()) == 3 and copy.manifest["counts"]["triplets"] == 12
