@@ -165,3 +165,20 @@ def test_gesture_images_go_through_the_detector(tmp_path, monkeypatch):
     cv2.imwrite(str(tmp_path / "small.png"), image[:10])
     with pytest.raises(ValueError, match="scene camera's size"):
         inputs.hand(tmp_path / "small.png", None, "pointing")
+
+
+def test_grasp_direct_pose_and_options(bank, capture, tmp_path):
+    d = capture["dir"]
+    out = tmp_path / "direct.json"
+    res = _invoke("grasp", "--bank", bank, "--color", d / "color.png", "--depth", d / "depth.png",
+                  "--intrinsics", d / "K.json", "--pointing", d / "pointing.json", "--gesture", d / "gesture.json",
+                  "--direct", "--roi-size", "160", "--top-k", "2", "--out", out)
+    assert res.exit_code == 0, res.output
+    report = json.loads(out.read_text())
+    assert report["candidates"] == 0
+    x0, y0, x1, y1 = report["roi_box"]
+    assert x1 - x0 == y1 - y0 == 160
+    assert len(report["retrieved"]) == 2
+    # The direct pose takes the gesture's rotation as it is; no base frame without --T-base-cam.
+    assert np.allclose(np.array(report["grasp"]["R"]), np.array(report["R_h"]), atol=1e-6)
+    assert "tool_pose_base" not in report["grasp"] and report["T_base_cam"] is None
