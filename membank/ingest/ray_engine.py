@@ -57,6 +57,20 @@ def _run_item(fn: Callable[[Any], Any], item: Any) -> Any:
     return fn(item)
 
 
+def _check_reachable(address: str, timeout: float = 5.0) -> None:
+    """Fail fast on a ``host:port`` (or ``ray://host:port``) nobody listens on: ``ray.init`` would retry for
+    minutes. ``'auto'`` and other forms are left to Ray."""
+    import socket
+
+    host, sep, port = address.removeprefix("ray://").rpartition(":")
+    if not sep or not port.isdigit() or not host:
+        return
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout).close()
+    except OSError as exc:
+        raise ConnectionError(f"cannot reach the Ray cluster at {address!r}: {exc}") from exc
+
+
 def worker_crash_result(item: Any, error: BaseException, attempts: int) -> Any:
     """The failure record for a clip whose worker died on every attempt (same shape as ``process_clip``'s)."""
     from membank.ingest.jobs import WORKER_STAGE, ClipResult, ClipSpec
@@ -107,6 +121,7 @@ class RayEngine:
                     os.environ.setdefault(key, value)
                 kwargs["num_cpus"] = workers or os.cpu_count() or 1
             else:
+                _check_reachable(address)
                 kwargs["address"] = address
             try:
                 ray.init(**kwargs)

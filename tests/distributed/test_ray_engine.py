@@ -66,3 +66,17 @@ def test_bad_engine_options():
 
     with pytest.raises(ValueError, match="retries"):
         RayEngine(workers=1, retries=-1)
+
+
+def test_an_unreachable_cluster_address_fails_fast():
+    import socket
+
+    from membank.ingest.ray_engine import _check_reachable
+
+    with socket.socket() as s:  # a port nobody listens on once this closes
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    for address in (f"127.0.0.1:{port}", f"ray://127.0.0.1:{port}"):
+        with pytest.raises(ConnectionError, match=f"127.0.0.1:{port}"):
+            _check_reachable(address, timeout=2)
+    _check_reachable("auto")  # left to Ray
