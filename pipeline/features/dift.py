@@ -23,7 +23,7 @@ import contextlib
 
 import numpy as np
 
-from pipeline.features._torch import load_error, load_pretrained, resize_to, resolve_device
+from pipeline.features._torch import load_error, load_pretrained, read_json, resize_to, resolve_device
 from pipeline.features.base import DenseFeatures, ImageView, check_weights_dir
 
 MODEL_ID = "stabilityai/stable-diffusion-2-1"
@@ -57,6 +57,13 @@ class DiftBackend:
         seed: int = 0,
     ):
         root = check_weights_dir(weights, self.name, MODEL_ID, REQUIRED)
+        # Check the settings against the configs before loading gigabytes of weights.
+        n_up = len(read_json(root / "unet" / "config.json").get("up_block_types", ()))
+        if not 0 <= up_ft_index < n_up:
+            raise ValueError(f"up_ft_index must be in [0, {n_up - 1}] for this UNet, got {up_ft_index}")
+        n_t = read_json(root / "scheduler" / "scheduler_config.json").get("num_train_timesteps", 1000)
+        if not 0 <= t < n_t:
+            raise ValueError(f"timestep t={t} outside the scheduler's {n_t} training timesteps")
         import torch
         from diffusers import AutoencoderKL, DDIMScheduler, UNet2DConditionModel
         from transformers import CLIPTextModel, CLIPTokenizer
@@ -70,11 +77,6 @@ class DiftBackend:
             self.scheduler = DDIMScheduler.from_pretrained(root, subfolder="scheduler")
         except (OSError, ValueError) as exc:
             raise load_error(root, exc) from exc
-        n_up = len(self.unet.up_blocks)
-        if not 0 <= up_ft_index < n_up:
-            raise ValueError(f"up_ft_index must be in [0, {n_up - 1}] for this UNet, got {up_ft_index}")
-        if not 0 <= t < self.scheduler.config.num_train_timesteps:
-            raise ValueError(f"timestep t={t} outside the scheduler's {self.scheduler.config.num_train_timesteps}")
         self.t, self.up_ft_index, self.ensemble_size, self.img_size = t, up_ft_index, ensemble_size, img_size
         self.prompt_template, self.seed = prompt_template, seed
         self._prompts: dict[str, object] = {}

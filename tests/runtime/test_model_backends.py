@@ -81,20 +81,28 @@ def test_dinov2_shapes_and_batching(weights):
         load_matcher("dinov2", str(weights["dinov2"]), dense_size=50)
 
 
-def test_dift_features(weights):
-    be = load_matcher("dift", str(weights["dift"]), img_size=64, ensemble_size=2)
+@pytest.fixture(scope="module")
+def dift(weights):
+    return load_matcher("dift", str(weights["dift"]), img_size=32, ensemble_size=2)
+
+
+def test_dift_features(weights, dift):
+    be = dift
     img = _images(1)[0]
     later = []
     be.unet.conv_out.register_forward_hook(lambda *a: later.append(1))
     f = be.dense(ImageView(img))
-    assert f.features.shape == (32, 32, 32)  # up-block 1 of the tiny UNet: 32 channels, latent resolution
+    assert f.features.shape == (32, 16, 16)  # up-block 1 of the tiny UNet: 32 channels, latent resolution
     assert f.image_size == (img.shape[1], img.shape[0])
     assert not later  # the UNet stopped after the requested up-block
     np.testing.assert_array_equal(f.features, be.dense(ImageView(img)).features)  # seeded noise
     prompted = be.dense(ImageView(img, category="mug")).features
     assert not np.allclose(prompted, f.features)
-    f0 = load_matcher("dift", str(weights["dift"]), img_size=64, ensemble_size=1, up_ft_index=0).dense(ImageView(img))
-    assert f0.features.shape[0] == 64
+    be.up_ft_index = 0
+    try:
+        assert be.dense(ImageView(img)).features.shape[:1] == (64,)  # up-block 0: 64 channels
+    finally:
+        be.up_ft_index = 1
     with pytest.raises(ValueError, match="up_ft_index"):
         load_matcher("dift", str(weights["dift"]), up_ft_index=5)
     with pytest.raises(ValueError, match="timestep"):
@@ -102,12 +110,12 @@ def test_dift_features(weights):
 
 
 @pytest.mark.parametrize("name", ["clip", "dinov2", "dift"])
-def test_feature_coordinates_map_back_to_pixels(weights, name):
+def test_feature_coordinates_map_back_to_pixels(weights, dift, name):
     """Through a real model: a point transfers onto itself, and onto the scaled point in an enlarged copy."""
     import cv2
 
-    opts = {"clip": {}, "dinov2": {"dense_size": 56}, "dift": {"img_size": 64, "ensemble_size": 1}}[name]
-    be = load_matcher(name, str(weights[name]), **opts)
+    options = {"dense_size": 56} if name == "dinov2" else {}
+    be = dift if name == "dift" else load_matcher(name, str(weights[name]), **options)
     img, _ = synthetic_object(3, size=64)
     pts = np.array([[10.0, 12.0], [40.0, 30.0], [55.0, 50.0]])
     same = transfer_points(ImageView(img), pts, ImageView(img), be, restrict_to_mask=False)

@@ -87,3 +87,28 @@ def test_index_errors():
     assert len(got) == 3 and got[0] == "b"
     with pytest.raises(ValueError, match="k must"):
         index.topk(hands[1], "right", k=0)
+
+
+def test_index_from_a_bank_pushes_filters_to_duckdb_and_skips_rejected(tmp_path):
+    from runtime_fixtures import build_bank
+
+    from membank import curate, schema
+    from membank.hand import canonicalize
+
+    bank = build_bank(tmp_path / "bank", per_entry=2)
+    table = bank.read_triplets(["triplet_id", "hand_side", "gesture", "category", "keypoints_3d"])
+    full = GestureIndex.from_bank(bank)
+    assert len(full) == table.num_rows == 8
+    kp = schema.keypoints_3d(table)
+    ids, sides = table.column("triplet_id").to_pylist(), table.column("hand_side").to_pylist()
+    got, score = full.topk(kp[3], sides[3], k=1)
+    assert got[0] == ids[3] and score[0] == pytest.approx(1.0, abs=1e-5)
+    np.testing.assert_allclose(canonicalize(kp[3], sides[3]).ravel(), schema.gestures(table)[3].ravel(), atol=1e-5)
+    mugs = GestureIndex.from_bank(bank, where="category = 'mug' AND hand_side = 'right'")
+    cats = dict(zip(ids, table.column("category").to_pylist(), strict=True))
+    assert len(mugs) == 2 and {cats[i] for i in mugs.ids} == {"mug"}
+    curate.flag(bank, [ids[0]], reason="test")
+    after = GestureIndex.from_bank(bank)
+    assert len(after) == 7 and ids[0] not in set(after.ids)
+    with pytest.raises(ValueError, match="not a valid SQL predicate"):
+        GestureIndex.from_bank(bank, where="nonsense ==")
