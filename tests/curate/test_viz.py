@@ -1,3 +1,7 @@
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pyarrow.compute as pc
 from curate_rows import make_bank, make_row
@@ -38,6 +42,11 @@ def test_rrd_holds_every_entity_for_every_triplet(small_bank, tmp_path):
     assert "SegmentationImage:buffer" in _columns(out, "crop/object_mask")
     # no clip at hand: no source frame logged
     assert not any(e.startswith("source/") for e in steps)
+    # and the viewer's own checker accepts the file
+    rerun_cli = Path(sys.executable).with_name("rerun")
+    if rerun_cli.is_file():
+        verified = subprocess.run([str(rerun_cli), "rrd", "verify", str(out)], capture_output=True, text=True)
+        assert verified.returncode == 0, verified.stderr
 
 
 def test_view_applies_where_and_curation(small_bank, tmp_path):
