@@ -65,3 +65,13 @@ def test_failed_write_leaves_the_old_file(base):
         f.write_atomic(boom)
     assert f.read_text() == "old"
     assert [x.name for x in base.iterdir()] == ["manifest.json"]
+
+
+def test_s3_uris_resolve_offline_and_pickle_for_workers():
+    import pickle
+
+    loc = resolve("s3://bucket/banks/hoi4d?region=us-east-1&endpoint_override=localhost:9000&scheme=http")
+    assert not loc.is_local and loc.path == "bucket/banks/hoi4d" and loc.uri == "s3://bucket/banks/hoi4d"
+    assert (loc / "triplets").path == "bucket/banks/hoi4d/triplets"
+    again = pickle.loads(pickle.dumps(loc))  # what a Ray worker receives: same filesystem options
+    assert again == loc and hash(again) == hash(loc)
