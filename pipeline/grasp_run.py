@@ -12,6 +12,8 @@ Output (``grasp.json``)::
     R_h            the gripper orientation the grasp gesture asks for (3×3, camera frame)
     candidates     how many grasp candidates were scored (0 for a direct grasp)
     timings        seconds per stage
+    hands          the pointing and grasp hands used, each a keypoints-file record (feed it back with
+                   ``--pointing`` / ``--gesture`` after saving it as ``{"hands": [record]}``)
     inputs         the files used
 """
 
@@ -27,6 +29,7 @@ import numpy as np
 from membank.camera import Intrinsics
 from pipeline.capture import load_color, load_depth, load_observation
 from pipeline.grasp import Grasp
+from pipeline.hands.keypoints_file import hand_to_record
 from pipeline.observation import HandPose, Observation
 
 OUTPUT_VERSION = 1
@@ -134,6 +137,7 @@ def run_grasp(options: GraspRunOptions) -> str:
     decision = decide(obs, pointing, grasp_hand, bank, config)
     timings.update(decision.timings)
     report = decision_report(decision, pointed, obs, bank, config, options, timings)
+    report["hands"] = {"pointing": hand_to_record(pointing), "grasp": hand_to_record(grasp_hand)}
     if options.rrd is not None:
         record_decision(options.rrd, obs, pointing, grasp_hand, pointed, decision, bank, config, report)
     _write_json(options.out, report)

@@ -104,14 +104,15 @@ def hand_from_record(record: dict, observation: Observation, lift: LiftConfig | 
 def write_keypoints_file(path: str | Path, hands: list[HandPose]) -> Path:
     """Save hands in the format :class:`KeypointsFileDetector` reads (2D and 3D keypoints both)."""
     path = Path(path)
-    records = [
-        {
-            "side": h.side,
-            "score": h.score,
-            "keypoints_2d": h.keypoints_2d.tolist(),
-            "keypoints_3d": h.keypoints_3d.tolist(),
-        }
-        for h in hands
-    ]
-    path.write_text(json.dumps({"hands": records}, indent=1))
+    path.write_text(json.dumps({"hands": [hand_to_record(h) for h in hands]}, indent=1))
     return path
+
+
+def hand_to_record(hand: HandPose) -> dict:
+    """One hand as a keypoints-file record (2D and 3D keypoints, side, score)."""
+    return {
+        "side": hand.side,
+        "score": hand.score,
+        "keypoints_2d": hand.keypoints_2d.tolist(),
+        "keypoints_3d": hand.keypoints_3d.tolist(),
+    }

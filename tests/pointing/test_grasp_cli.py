@@ -182,3 +182,9 @@ def test_grasp_direct_pose_and_options(bank, capture, tmp_path):
     # The direct pose takes the gesture's rotation as it is; no base frame without --T-base-cam.
     assert np.allclose(np.array(report["grasp"]["R"]), np.array(report["R_h"]), atol=1e-6)
     assert "tool_pose_base" not in report["grasp"] and report["T_base_cam"] is None
+    # The hands used come back in the keypoints-file format.
+    from pipeline.hands import KeypointsFileDetector
+
+    (tmp_path / "again.json").write_text(json.dumps({"hands": [report["hands"]["pointing"]]}))
+    (again,) = KeypointsFileDetector(tmp_path / "again.json").detect(capture["obs"])
+    assert np.allclose(again.keypoints_3d, report["hands"]["pointing"]["keypoints_3d"])
