@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pyarrow as pa
 
+from membank import storage
 from membank.bank import Bank
 from membank.ingest import jobs
 from membank.ingest.hoi4d import Hoi4dRoots, drawn, writer
@@ -47,7 +48,7 @@ def bank_rows(bank) -> pa.Table:
 
 
 def failures(bank, run_id: str = RUN_ID) -> list[tuple[str, str, str]]:
-    path = Path(bank) / "runs" / run_id / jobs.FAILURES_FILE
+    path = storage.resolve(bank) / "runs" / run_id / jobs.FAILURES_FILE
     if not path.exists():
         return []
     return sorted((r["clip"], r["stage"], r["error"]) for r in map(json.loads, path.read_text().splitlines()))

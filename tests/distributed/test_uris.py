@@ -3,7 +3,7 @@ from pathlib import Path
 
 import pyarrow.fs as pafs
 import pytest
-from distributed_clips import CLIPS, RUN_ID, assert_same_bank, bank_rows
+from distributed_clips import CLIPS, RUN_ID, assert_same_bank, bank_rows, failures
 from typer.testing import CliRunner
 
 from membank.bank import Bank
@@ -46,6 +46,21 @@ def test_bank_on_a_non_local_filesystem(reference_bank, remote_place):
     assert names == ["part-r1-00000.parquet", "part-r1-00001.parquet"]  # no temp files left behind
     if disk is not None:
         assert sorted(p.name for p in (disk / "remote-bank" / "triplets").iterdir()) == names
+
+
+def test_ingest_into_a_bank_on_a_non_local_filesystem(dataset, reference_bank, remote_place):
+    """Run state (config, done, failures, summary) goes through membank.storage too; resume works there."""
+    from distributed_clips import ingest
+
+    where, _ = remote_place
+    summary = ingest(dataset, where, engine="local", workers=1)
+    assert (summary.clips_ok, summary.clips_failed) == (len(CLIPS), 1)
+    assert_same_bank(where, reference_bank)
+    assert failures(where) == failures(reference_bank)
+    run = where / "runs" / RUN_ID
+    assert json.loads((run / jobs.SUMMARY_FILE).read_text())["clips_ok"] == len(CLIPS)
+    again = ingest(dataset, where, engine="local", workers=1)
+    assert again.clips_skipped == len(CLIPS) + 1 and again.triplets_added == 0
 
 
 def test_cli_ray_engine_with_file_uris(ray_cluster, dataset, reference_bank, tmp_path):
