@@ -5,9 +5,9 @@ The directory has the hub layout of ``stabilityai/stable-diffusion-2-1``: ``unet
 semantic correspondence (the ones Robo-ABC uses):
 
 1. resize (not pad) the image to ``img_size`` × ``img_size`` (768), pixels to [−1, 1];
-2. VAE-encode, ``latent_dist.sample() · scaling_factor``;
-3. repeat ``ensemble_size`` (8) times, add noise at timestep ``t`` (261) with the DDIM scheduler's
-   ``add_noise`` (a different noise per copy);
+2. repeat it ``ensemble_size`` (8) times, VAE-encode, ``latent_dist.sample() · scaling_factor`` (a
+   different latent sample per copy);
+3. add noise at timestep ``t`` (261) with the DDIM scheduler's ``add_noise`` (a different noise per copy);
 4. one UNet pass conditioned on the prompt "a photo of a {category}" (empty prompt when the category is
    unknown; no classifier-free guidance);
 5. keep the output of up-block ``up_ft_index`` (1: 1/16 resolution, 1280 channels for SD 2.1), stop the
@@ -111,8 +111,9 @@ class DiftBackend:
         handle = self.unet.up_blocks[self.up_ft_index].register_forward_hook(hook)
         try:
             with torch.inference_mode():
+                # As DIFT: the image repeated before encoding, so each copy draws its own latent sample too.
+                x = x.repeat(self.ensemble_size, 1, 1, 1)
                 latents = self.vae.encode(x).latent_dist.sample(generator=gen) * self.vae.config.scaling_factor
-                latents = latents.repeat(self.ensemble_size, 1, 1, 1)
                 noise = torch.randn(latents.shape, generator=gen, device=self.device, dtype=self.dtype)
                 t = torch.tensor(self.t, dtype=torch.long, device=self.device)
                 noisy = self.scheduler.add_noise(latents, noise, t)
