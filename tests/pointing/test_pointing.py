@@ -3,7 +3,7 @@ import pytest
 from pointing_scenes import INTRINSICS, Scene, finger_spheres, observation, pointing_hand, true_hit
 
 from membank.hand import FINGERS, INDEX_DIP, INDEX_MCP, INDEX_PIP, INDEX_TIP, WRIST
-from pipeline.observation import HandPose
+from pipeline.observation import HandPose, Observation
 from pipeline.pointing import (
     POINTING_JOINTS,
     PointingConfig,
@@ -175,3 +175,18 @@ def test_parametric_hand_with_outliers(scene_obs, pixel):
         kp = _outlier(hand.keypoints_3d, joint, rng)
         res = locate_target(HandPose(INTRINSICS.project(kp), kp, "right"), scene_obs)
         assert np.linalg.norm(res.point - hit) < 0.01, (joint, res.point, hit)
+
+
+def test_noisy_depth_with_flying_pixels(scene_obs):
+    """Sensor-like depth: 2 mm noise at 0.6 m (growing with z²), 2 % of pixels flying at random depths."""
+    rng = np.random.default_rng(4)
+    depth = scene_obs.depth.astype(np.float64)
+    noisy = depth + rng.normal(0, 1, depth.shape) * 0.002 * (depth / 0.6) ** 2
+    flying = rng.random(depth.shape) < 0.02
+    noisy[flying] = rng.uniform(0.2, 1.2, flying.sum())
+    obs = Observation(scene_obs.color, np.where(depth > 0, noisy, 0).astype(np.float32), INTRINSICS)
+    for wrist, target in (([0.12, 0.0, 0.35], [0.0, 0.1, 0.65]), ([0.10, -0.05, 0.30], [0.15, 0.3, 0.9])):
+        kp, d = _pointing(wrist, target)
+        hit = true_hit(SCENE, np.asarray(wrist, float), d)
+        res = locate_target(_hand(kp), obs)
+        assert np.linalg.norm(res.point - hit) < 0.01, (res.point, hit)
