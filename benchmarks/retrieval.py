@@ -14,6 +14,10 @@ Each figure is the median of ``--repeats`` queries after a warm-up. The Parquet 
 10^5 rows so 10^6 stays memory-sane (the index matrix itself is 252 MB at 10^6). With ``--bank`` a real
 bank's triplet Parquet is timed too.
 
+On a machine whose cores are busy with other work, multi-threaded BLAS mat-vecs stall on thread
+hand-offs (here 10^5 rows took 23 ms with 2 BLAS threads and 1.3 ms with one); ``OPENBLAS_NUM_THREADS=1``
+gives steadier figures there. The setting in force is printed.
+
     python benchmarks/retrieval.py [--sizes 10000 100000 1000000] [--repeats 7] [--bank BANK]
 """
 
@@ -93,7 +97,12 @@ def main() -> None:
     args = ap.parse_args()
     query = random_hands(1, seed=12345)[0]
     con = duckdb.connect()
-    print(f"top-{K} gesture retrieval, median of {args.repeats} queries (ms); ratios vs the numpy floor")
+    import os
+
+    blas = os.environ.get("OPENBLAS_NUM_THREADS") or os.environ.get("OMP_NUM_THREADS") or "default"
+    duck_threads = con.execute("SELECT current_setting('threads')").fetchall()[0][0]
+    print(f"top-{K} gesture retrieval, median of {args.repeats} queries (ms); ratios vs the numpy floor; "
+          f"BLAS threads: {blas}, DuckDB threads: {duck_threads}")
     print(f"{'N':>9} {'index':>9} {'floor':>9} {'duckdb':>9} {'index/floor':>12} {'duckdb/floor':>13} "
           f"{'duckdb/index':>13} {'build s':>8} same-top5")
     with tempfile.TemporaryDirectory() as tmp:

@@ -41,7 +41,7 @@ from pipeline.transfer import Fuse, transfer_points
 if TYPE_CHECKING:
     from membank.bank import Bank
     from pipeline.candidates import CandidateConfig
-    from pipeline.pointing import PointingConfig
+    from pipeline.pointing import PointingConfig, PointingResult
 
 Retrieval = Literal["gesture", "image", "category"]
 
@@ -139,6 +139,7 @@ class Decision:
         grasp: the chosen grasp (camera frame), or None when nothing could be proposed.
         timings: seconds per stage. backend: 'embedder/matcher' names actually used. notes: what was
             switched off or fell back, in words.
+        pointed: the full :class:`pipeline.pointing.PointingResult` (ray, inliers, ROI intrinsics), or None.
     """
 
     roi_box: tuple[int, int, int, int]
@@ -161,6 +162,7 @@ class Decision:
     timings: dict[str, float] = field(default_factory=dict)
     backend: str = "none"
     notes: list[str] = field(default_factory=list)
+    pointed: PointingResult | None = None
 
 
 @lru_cache(maxsize=8)
@@ -236,7 +238,7 @@ def decide(
         clock = now
 
     # --- target region
-    target_pixel = target_point = None
+    target_pixel = target_point = pointed = None
     if cfg.pointing and pointing is not None:
         pointed = locate_target(pointing, observation, cfg.pointing_config)
         box = tuple(int(v) for v in pointed.roi_box)
@@ -259,7 +261,7 @@ def decide(
     use_gesture = cfg.grasp_gesture and grasp_gesture is not None
     if cfg.grasp_gesture and grasp_gesture is None:
         notes.append("no grasp hand given: gesture retrieval and rotation mapping are off")
-    decision = Decision(box, target_pixel, target_point, roi_mask, notes=notes, timings=timings)
+    decision = Decision(box, target_pixel, target_point, roi_mask, notes=notes, timings=timings, pointed=pointed)
 
     # --- retrieval and transfer
     contact_pixel = None

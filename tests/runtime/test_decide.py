@@ -52,6 +52,7 @@ def test_full_pipeline(bank, episode):
     best = np.argmax([c.score for c in d.candidates] - 1.0 * devs)
     assert d.chosen_index == best
     assert d.backend == "offline/offline" and not d.notes
+    assert tuple(d.pointed.roi_box) == d.roi_box
     assert {"pointing", "gesture_retrieval", "image_retrieval", "transfer", "rotation", "grasp"} <= set(d.timings)
     x0, y0, x1, y1 = d.roi_box
     assert x0 <= d.transferred_points[:, 0].min() and d.transferred_points[:, 0].max() < x1
@@ -78,7 +79,7 @@ def test_without_pointing_the_whole_image(bank, episode):
     w, h = episode.observation.size
     x0, y0, x1, y1 = d.roi_box
     assert x1 - x0 == max(w, h) and x0 <= 0 and y0 <= 0 and x1 >= w and y1 >= h
-    assert d.target_point is None and any("pointing" in n for n in d.notes)
+    assert d.target_point is None and d.pointed is None and any("pointing" in n for n in d.notes)
 
 
 def test_without_rotation_score_alone(bank, episode):
