@@ -117,7 +117,6 @@ def run_grasp(options: GraspRunOptions) -> str:
     """
     from membank.bank import Bank
     from pipeline.decide import decide
-    from pipeline.pointing import locate_target
 
     timings: dict[str, float] = {}
     start = time.perf_counter()
@@ -132,9 +131,8 @@ def run_grasp(options: GraspRunOptions) -> str:
     timings["hands"] = time.perf_counter() - start
 
     config = decide_config(options)
-    # decide() locates the target itself; the ray (for the report and the recording) comes from the same call.
-    pointed = locate_target(pointing, obs, config.pointing_config)
     decision = decide(obs, pointing, grasp_hand, bank, config)
+    pointed = decision.pointed
     timings.update(decision.timings)
     report = decision_report(decision, pointed, obs, bank, config, options, timings)
     report["hands"] = {"pointing": hand_to_record(pointing), "grasp": hand_to_record(grasp_hand)}
