@@ -9,23 +9,25 @@ import pytest
 from typer.testing import CliRunner
 
 from membank.camera import depth_to_millimetres
-from membank.cli import _register_plugins, app
 
-_register_plugins(app)
 TASK = "mug.handle"
 
 
-def _invoke(*args):
-    return CliRunner().invoke(app, [str(a) for a in args])
+@pytest.fixture(scope="module")
+def invoke(membank_app):
+    def run(*args):
+        return CliRunner().invoke(membank_app, [str(a) for a in args])
+
+    return run
 
 
 @pytest.fixture(scope="module")
-def bank(tmp_path_factory):
+def bank(tmp_path_factory, invoke):
     from pipeline.sim.clips import synth_hoi4d
 
     root = tmp_path_factory.mktemp("grasp_bank")
     synth_hoi4d(root / "clips", clips=4, seed=11, size=(320, 180), frames=16, categories=["mug"])
-    res = _invoke("ingest", "hoi4d", root / "clips", "--out", root / "bank", "--workers", "1")
+    res = invoke("ingest", "hoi4d", root / "clips", "--out", root / "bank", "--workers", "1")
     assert res.exit_code == 0, res.output
     return root / "bank"
 
@@ -73,12 +75,12 @@ def capture(tmp_path_factory):
             "others": [m for name, m in obs.object_masks.items() if name != task.category]}
 
 
-def test_grasp_end_to_end(bank, capture, tmp_path):
+def test_grasp_end_to_end(bank, capture, tmp_path, invoke):
     from rerun.chunk import RrdReader
 
     d = capture["dir"]
     out, rrd = tmp_path / "grasp.json", tmp_path / "run.rrd"
-    res = _invoke("grasp", "--bank", bank, "--color", d / "color.png", "--depth", d / "depth.png",
+    res = invoke("grasp", "--bank", bank, "--color", d / "color.png", "--depth", d / "depth.png",
                   "--intrinsics", d / "K.json", "--pointing", d / "pointing.json", "--gesture", d / "gesture.json",
                   "--T-base-cam", d / "cam.json", "--out", out, "--rrd", rrd)
     assert res.exit_code == 0, res.output
@@ -111,7 +113,7 @@ def test_grasp_end_to_end(bank, capture, tmp_path):
             "/scene/camera/image/transferred", "/scene/grasp/R_h", "/scene/grasp/chosen"} <= entities
 
 
-def test_grasp_errors_are_clear(bank, capture, tmp_path):
+def test_grasp_errors_are_clear(bank, capture, tmp_path, invoke):
     d = capture["dir"]
     base = ["grasp", "--bank", bank, "--color", d / "color.png", "--depth", d / "depth.png",
             "--intrinsics", d / "K.json", "--gesture", d / "gesture.json", "--out", tmp_path / "g.json"]
@@ -123,13 +125,13 @@ def test_grasp_errors_are_clear(bank, capture, tmp_path):
     hand["hands"][0]["keypoints_3d"] = kp.tolist()
     del hand["hands"][0]["keypoints_2d"]
     (tmp_path / "sky.json").write_text(json.dumps(hand))
-    res = _invoke(*base, "--pointing", tmp_path / "sky.json")
+    res = invoke(*base, "--pointing", tmp_path / "sky.json")
     assert res.exit_code == 2
     assert "hits nothing" in res.output
     assert not (tmp_path / "g.json").exists()
-    res = _invoke(*base, "--pointing", d / "pointing.json", "--hand-side", "left")
+    res = invoke(*base, "--pointing", d / "pointing.json", "--hand-side", "left")
     assert res.exit_code == 2 and "no left hand found for the pointing gesture" in res.output
-    res = _invoke(*[a if a != d / "depth.png" else d / "missing.png" for a in base], "--pointing", d / "pointing.json")
+    res = invoke(*[a if a != d / "depth.png" else d / "missing.png" for a in base], "--pointing", d / "pointing.json")
     assert res.exit_code == 2 and "missing.png: depth image file not found" in res.output
 
 
@@ -167,10 +169,10 @@ def test_gesture_images_go_through_the_detector(tmp_path, monkeypatch):
         inputs.hand(tmp_path / "small.png", None, "pointing")
 
 
-def test_grasp_direct_pose_and_options(bank, capture, tmp_path):
+def test_grasp_direct_pose_and_options(bank, capture, tmp_path, invoke):
     d = capture["dir"]
     out = tmp_path / "direct.json"
-    res = _invoke("grasp", "--bank", bank, "--color", d / "color.png", "--depth", d / "depth.png",
+    res = invoke("grasp", "--bank", bank, "--color", d / "color.png", "--depth", d / "depth.png",
                   "--intrinsics", d / "K.json", "--pointing", d / "pointing.json", "--gesture", d / "gesture.json",
                   "--direct", "--roi-size", "160", "--top-k", "2", "--out", out)
     assert res.exit_code == 0, res.output

@@ -148,13 +148,11 @@ def test_chessboard_pose_from_a_rendered_image():
     assert chessboard_pose(np.full((480, 640), 128, np.uint8), K, (8, 5), 0.03) is None
 
 
-def test_calibrate_cli_with_chessboard_images_and_matrices(tmp_path):
+def test_calibrate_cli_with_chessboard_images_and_matrices(tmp_path, membank_app):
     """`membank calibrate hand-eye` on a poses file mixing rendered chessboard photos and given matrices."""
     from typer.testing import CliRunner
 
-    from membank.cli import _register_plugins, app
-
-    _register_plugins(app)
+    app = membank_app
     K = np.array([[600.0, 0, 319.5], [0, 600.0, 239.5], [0, 0, 1]])
     (tmp_path / "K.json").write_text(json.dumps({"fx": 600.0, "fy": 600.0, "cx": 319.5, "cy": 239.5}))
     rng = np.random.default_rng(7)
