@@ -12,7 +12,11 @@ Figures: per scene the number of candidates, seconds to prepare the cloud and to
 first candidate that succeeded, seconds per executed attempt; then the share of objects with at least one
 successful candidate (the issue's bar: ≥ 90 %), top-1 success, and the baseline's success.
 
+With ``--kind clutter`` the target stands among 2–5 other objects (obstacles for the checks; a grasp that
+lifts another object counts as ``wrong_object``).
+
 Run: .venv/bin/python benchmarks/robot_candidates.py [--seeds 2] [--top-k 10] [--categories mug,hammer]
+     [--kind single|clutter]
 """
 
 from __future__ import annotations
@@ -44,14 +48,14 @@ def baseline_grasp(obs, mask):
     return g.transformed(np.linalg.inv(T))
 
 
-def run_scene(task, rng, top_k: int) -> dict:
+def run_scene(task, rng, top_k: int, kind: str = "single") -> dict:
     import pybullet as p
 
     from pipeline.candidates import generate_candidates
     from pipeline.robot.execute import execute_grasp
     from pipeline.sim.scenes import build_scene
 
-    scene = build_scene(task, "single", rng)
+    scene = build_scene(task, kind, rng)
     try:
         obs, frame = scene.observe()
         mask = scene.target.mask(frame.body)
@@ -65,21 +69,28 @@ def run_scene(task, rng, top_k: int) -> dict:
         def height() -> float:
             return float(scene.target.pose()[2, 3])
 
+        def attempt(grasp) -> str:
+            result = execute_grasp(robot, robot.gripper, grasp, obs.T_base_cam, object_height=height)
+            # In clutter the lifted object must be the target.
+            if result.success and robot.held_body() != scene.target.body_id:
+                return "wrong_object"
+            return result.outcome
+
         outcomes, t_exec = [], []
         for g in cands[:top_k]:
             scene.robot.restore(state)
             t0 = time.perf_counter()
-            outcomes.append(execute_grasp(robot, robot.gripper, g, obs.T_base_cam, object_height=height).outcome)
+            outcomes.append(attempt(g))
             t_exec.append(time.perf_counter() - t0)
             if outcomes[-1] == "success":
                 break
         scene.robot.restore(state)
-        base = execute_grasp(robot, robot.gripper, baseline_grasp(obs, mask), obs.T_base_cam, object_height=height)
+        base = attempt(baseline_grasp(obs, mask))
         return {
             "category": task.category, "candidates": len(cands), "seconds_candidates": t_cand,
             "seconds_cloud": timing.get("cloud"), "seconds_sample": timing.get("sample"),
             "outcomes": outcomes, "first_success": outcomes.index("success") + 1 if "success" in outcomes else None,
-            "seconds_per_attempt": float(np.mean(t_exec)) if t_exec else None, "baseline": base.outcome,
+            "seconds_per_attempt": float(np.mean(t_exec)) if t_exec else None, "baseline": base,
         }
     finally:
         scene.close()
@@ -92,6 +103,8 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=2, help="scenes per category")
     ap.add_argument("--top-k", type=int, default=10, help="candidates tried per scene")
     ap.add_argument("--categories", default="", help="comma-separated subset")
+    ap.add_argument("--kind", default="single", choices=("single", "clutter"),
+                    help="scene kind (clutter: the target among 2–5 other objects, which are obstacles)")
     ap.add_argument("--out", type=Path, default=None, help="write the per-scene records as JSON")
     args = ap.parse_args()
 
@@ -104,7 +117,7 @@ def main() -> None:
     print(f"{head[0]:16s} {head[1]:>5s} {head[2]:>8s} {head[3]:>8s} {head[4]:>6s} {head[5]:>6s}  {head[6]:10s}")
     for cat in wanted:
         for seed in range(args.seeds):
-            r = run_scene(by_category[cat], np.random.default_rng(1000 + seed), args.top_k)
+            r = run_scene(by_category[cat], np.random.default_rng(1000 + seed), args.top_k, args.kind)
             rows.append(r)
             first = str(r["first_success"]) if r["first_success"] else "-"
             per = f"{r['seconds_per_attempt']:.2f}" if r["seconds_per_attempt"] else "-"
