@@ -38,6 +38,7 @@ from pipeline.features.base import DenseFeatures, ImageView
 
 WORK_SIZE = 160  # long side of the working resolution of dense features, pixels
 CANVAS = 64  # side of the normalised registration canvas, cells
+MIN_MASK_PIXELS = 16  # at the working resolution; fewer is no shape to register
 
 # Random Fourier feature bandwidths (kernel length scales) and block weights; lengths in units of √area.
 POSITION_SCALE = 0.10
@@ -187,8 +188,10 @@ def _working(view: ImageView) -> tuple[np.ndarray, np.ndarray, float]:
     size = (max(4, round(w * s)), max(4, round(h * s)))
     img = cv2.resize(view.image, size, interpolation=cv2.INTER_AREA)
     m = cv2.resize(mask.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST).astype(bool)
-    if not m.any():
+    if m.sum() < MIN_MASK_PIXELS:
         m = cv2.resize(mask.astype(np.float32), size, interpolation=cv2.INTER_AREA) > 0
+    if m.sum() < MIN_MASK_PIXELS:  # a sliver: no shape to register, use the whole crop
+        m = np.ones_like(m)
     return img, m, mask
 
 
