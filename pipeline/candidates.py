@@ -45,9 +45,11 @@ class CandidateConfig:
     voxel_size: float = 0.004
     min_range: float = 0.1
     max_range: float = 2.0
-    # Base-frame box the cloud is cropped to (when the observation has T_base_cam).
+    # Base-frame box the cloud is cropped to (when the observation has T_base_cam), and the radius around
+    # the base's z axis whose points are the robot itself (neither seeds nor obstacles).
     workspace_lower: tuple[float, float, float] = (-0.70, -0.70, -0.05)
     workspace_upper: tuple[float, float, float] = (0.70, 0.70, 0.80)
+    robot_base_radius: float = 0.12
     table_distance: float = 0.008
     table_min_fraction: float = 0.15
     normal_radius: float = 0.024
@@ -127,6 +129,7 @@ def build_scene_cloud(
         T = np.asarray(T_base_cam, dtype=np.float64)
         base = pts @ T[:3, :3].T + T[:3, 3]
         keep &= np.all((base >= cfg.workspace_lower) & (base <= cfg.workspace_upper), axis=1)
+        keep &= np.hypot(base[:, 0], base[:, 1]) > cfg.robot_base_radius
         expected_up = T[:3, :3].T @ np.array([0.0, 0.0, 1.0])
     if target_mask is not None and (keep & flags).any():
         # Only what the hand can meet around the target matters (and a patch of table for the plane fit).
