@@ -31,6 +31,7 @@ from membank.ingest.hoi4d.paths import ClipId, Hoi4dRoots
 from membank.storage import Location
 
 KINDS = ("rgb", "depth", "annotations", "hands", "camera_params")
+SCRATCH_PREFIX = "membank-clip-"  # + "<pid>-<random>" under the temp dir
 _ARCHIVES = {"rgb": paths.RGB_ARCHIVE, "depth": paths.DEPTH_ARCHIVE, "annotations": paths.ANNOTATION_ARCHIVE}
 
 
@@ -81,7 +82,8 @@ class RemoteRoots:
     def fetched(self, clip: ClipId) -> Iterator[tuple[Hoi4dRoots, dict[str, str]]]:
         """Copy ``clip``'s files to a local scratch folder; yield local :class:`Hoi4dRoots` over the copy and
         a map local prefix → remote location (to name remote files in messages). The copy is deleted after."""
-        scratch = Path(tempfile.mkdtemp(prefix="membank-clip-"))
+        sweep_orphans()
+        scratch = Path(tempfile.mkdtemp(prefix=f"{SCRATCH_PREFIX}{os.getpid()}-"))
         try:
             local: dict[str, list[Path]] = {kind: [] for kind in KINDS}
             names: dict[str, str] = {}
@@ -98,6 +100,24 @@ class RemoteRoots:
             yield Hoi4dRoots(**{kind: tuple(local[kind]) for kind in KINDS}), names
         finally:
             shutil.rmtree(scratch, ignore_errors=True)
+
+
+def sweep_orphans(tmp: str | None = None) -> list[Path]:
+    """Delete the scratch copies left by worker processes that died mid-clip (the OOM killer does not run
+    ``finally`` blocks): folders named for a process id that no longer exists. Returns what was deleted."""
+    removed = []
+    for folder in Path(tmp or tempfile.gettempdir()).glob(f"{SCRATCH_PREFIX}*-*"):
+        pid = folder.name[len(SCRATCH_PREFIX):].split("-", 1)[0]
+        if not pid.isdigit() or int(pid) == os.getpid():
+            continue
+        try:
+            os.kill(int(pid), 0)
+        except ProcessLookupError:
+            shutil.rmtree(folder, ignore_errors=True)
+            removed.append(folder)
+        except PermissionError:  # alive, someone else's
+            continue
+    return removed
 
 
 def _fetch_slice(base: Location, dest: Path, clip: ClipId) -> None:

@@ -42,3 +42,21 @@ def test_a_dataset_on_a_non_local_filesystem_gives_the_same_bank(engine, workers
     [(clip, stage, error)] = failures(bank)
     assert (clip, stage) == failures(reference_bank)[0][:2]
     assert "membank-clip-" not in error and str(remote) in error  # names the remote file, not the scratch copy
+
+
+def test_scratch_copies_of_dead_workers_are_swept(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    from membank.ingest.remote import SCRATCH_PREFIX, sweep_orphans
+
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    orphan = tmp_path / f"{SCRATCH_PREFIX}{dead.stdout.strip()}-abc"
+    (orphan / "ZY1").mkdir(parents=True)
+    mine = tmp_path / f"{SCRATCH_PREFIX}{os.getpid()}-def"
+    alive = tmp_path / f"{SCRATCH_PREFIX}1-ghi"  # pid 1 is always alive
+    mine.mkdir()
+    alive.mkdir()
+    assert sweep_orphans(str(tmp_path)) == [orphan]
+    assert not orphan.exists() and mine.exists() and alive.exists()
