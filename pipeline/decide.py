@@ -252,7 +252,8 @@ def decide(
     (x0, y0, x1, y1), (w, h) = box, observation.size
     in_image = np.zeros((y1 - y0, x1 - x0), bool)
     in_image[max(0, -y0) : max(0, h - y0), max(0, -x0) : max(0, w - x0)] = True
-    roi_mask = estimate_mask(crop, crop_depth) & in_image
+    seed = None if target_pixel is None else target_pixel - np.array(box[:2], dtype=np.float64)
+    roi_mask = estimate_mask(crop, crop_depth, seed) & in_image
     if not roi_mask.any():
         notes.append("no object found in the target region: matching over the whole crop")
         roi_mask = in_image
@@ -307,7 +308,10 @@ def decide(
         decision.source_points = source.contact_points
         decision.transferred_points = result.points + offset
         decision.transfer_confidence = result.confidence
-        contact_pixel = result.fused(cfg.fuse) + offset
+        fused = result.fused(cfg.fuse)
+        if result.restricted:
+            fused = _nearest_on(roi_mask, fused)  # a median of points on a ring need not be on it
+        contact_pixel = fused + offset
         lap("transfer")
     else:
         notes.append("no affordance transfer: the contact point is the pointed point")
@@ -365,3 +369,14 @@ def _paste_mask(mask: np.ndarray, box: tuple[int, int, int, int], size: tuple[in
         return None
     full[iy0:iy1, ix0:ix1] = mask[iy0 - y0 : iy1 - y0, ix0 - x0 : ix1 - x0]
     return full if full.any() else None
+
+
+def _nearest_on(mask: np.ndarray, pixel: np.ndarray) -> np.ndarray:
+    """``pixel`` (u, v) if it lies on ``mask``, else the nearest mask pixel."""
+    u, v = np.round(pixel).astype(int)
+    h, w = mask.shape
+    if 0 <= v < h and 0 <= u < w and mask[v, u]:
+        return np.asarray(pixel, dtype=np.float64)
+    vs, us = np.nonzero(mask)
+    i = int(np.argmin((us - pixel[0]) ** 2 + (vs - pixel[1]) ** 2))
+    return np.array([us[i], vs[i]], dtype=np.float64)

@@ -86,25 +86,27 @@ def object_frame(mask: np.ndarray) -> ObjectFrame:
     return ObjectFrame(centre, float(angle), float(np.sqrt(m["m00"])), float(np.sqrt(major / max(minor, 1e-9))))
 
 
-def estimate_mask(image: np.ndarray, depth: np.ndarray | None = None) -> np.ndarray:
+def estimate_mask(image: np.ndarray, depth: np.ndarray | None = None, seed: np.ndarray | None = None) -> np.ndarray:
     """``(H, W)`` bool guess of the object in an object-centred crop.
 
     With depth: pixels more than 1 cm in front of the plane fitted (RANSAC on inverse depth, which is affine in
-    pixels for a plane) to the crop's border ring, the connected part nearest the centre. Without: GrabCut
-    initialised with the central 84 % rectangle. Falls back to the whole crop when neither finds anything.
+    pixels for a plane) to the crop's border ring. Without: GrabCut initialised with the central 84 %
+    rectangle. Of the connected parts, the one under ``seed`` (u, v) (e.g. the pointed pixel) or, failing
+    that, the nearest to it; without a seed, the largest central one. Falls back to the whole crop when
+    neither finds anything.
     """
     h, w = image.shape[:2]
     mask = None
     if depth is not None:
-        mask = _mask_from_depth(np.asarray(depth, dtype=np.float64))
+        mask = _mask_from_depth(np.asarray(depth, dtype=np.float64), seed)
     if mask is None or mask.sum() < 0.002 * h * w:
-        mask = _mask_from_grabcut(image)
+        mask = _mask_from_grabcut(image, seed)
     if mask is None or mask.sum() < 0.002 * h * w:
         mask = np.ones((h, w), bool)
     return mask
 
 
-def _mask_from_depth(depth: np.ndarray) -> np.ndarray | None:
+def _mask_from_depth(depth: np.ndarray, seed: np.ndarray | None) -> np.ndarray | None:
     h, w = depth.shape
     valid = np.isfinite(depth) & (depth > 0)
     if valid.mean() < 0.3:
@@ -134,10 +136,10 @@ def _mask_from_depth(depth: np.ndarray) -> np.ndarray | None:
     vv, uu = np.mgrid[0:h, 0:w]
     plane_depth = 1.0 / np.maximum(best[0] * uu + best[1] * vv + best[2], 1e-9)
     front = valid & (depth < plane_depth - 0.01)
-    return _component_near_centre(front)
+    return _pick_component(front, seed)
 
 
-def _mask_from_grabcut(image: np.ndarray) -> np.ndarray | None:
+def _mask_from_grabcut(image: np.ndarray, seed: np.ndarray | None) -> np.ndarray | None:
     h, w = image.shape[:2]
     if min(h, w) < 8:
         return None
@@ -153,18 +155,24 @@ def _mask_from_grabcut(image: np.ndarray) -> np.ndarray | None:
         return None
     fg = ((gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)).astype(np.uint8)
     fg = cv2.resize(fg, (w, h), interpolation=cv2.INTER_NEAREST).astype(bool)
-    return _component_near_centre(fg)
+    return _pick_component(fg, seed)
 
 
-def _component_near_centre(mask: np.ndarray) -> np.ndarray | None:
+def _pick_component(mask: np.ndarray, seed: np.ndarray | None) -> np.ndarray | None:
     n, labels, stats, centroids = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
     if n <= 1:
         return None
     h, w = mask.shape
+    if seed is not None:
+        u, v = (int(round(c)) for c in np.asarray(seed, dtype=np.float64).reshape(2))
+        if 0 <= v < h and 0 <= u < w and labels[v, u] > 0:
+            return labels == labels[v, u]
+        vs, us = np.nonzero(labels > 0)
+        i = int(np.argmin((us - u) ** 2 + (vs - v) ** 2))
+        return labels == labels[vs[i], us[i]]
     d = np.linalg.norm(centroids[1:] - [w / 2, h / 2], axis=1) / np.hypot(w, h)
     area = stats[1:, cv2.CC_STAT_AREA] / (h * w)
-    keep = 1 + int(np.argmax(area - d))  # big and central
-    return labels == keep
+    return labels == 1 + int(np.argmax(area - d))  # big and central
 
 
 def _rff(values: np.ndarray, length: float, seed: int) -> np.ndarray:

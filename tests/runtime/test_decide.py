@@ -56,6 +56,7 @@ def test_full_pipeline(bank, episode):
     assert {"pointing", "gesture_retrieval", "image_retrieval", "transfer", "rotation", "grasp"} <= set(d.timings)
     x0, y0, x1, y1 = d.roi_box
     assert x0 <= d.transferred_points[:, 0].min() and d.transferred_points[:, 0].max() < x1
+    assert d.roi_mask[v - y0, u - x0]  # C^T is on the target object found under the pointed pixel
 
 
 def test_without_generator_the_direct_pose(bank, episode):

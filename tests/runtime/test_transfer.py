@@ -120,3 +120,7 @@ def test_mask_estimation_from_depth():
     est = estimate_mask(img, depth)
     iou = (est & mask).sum() / (est | mask).sum()
     assert iou > 0.95
+    depth[5:20, 5:20] -= 0.05  # a second, smaller object in the corner: the seed picks which one
+    assert estimate_mask(img, depth, seed=np.array([10.0, 12.0]))[5:20, 5:20].all()
+    assert not estimate_mask(img, depth, seed=np.array([10.0, 12.0]))[mask].any()
+    assert (estimate_mask(img, depth) == est).all()  # no seed: the big central one
