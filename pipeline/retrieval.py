@@ -148,14 +148,13 @@ def query_bank(
 ) -> pa.Table:
     """Columns of a bank view (default ``bank``: curation applied) as Arrow, filtered in DuckDB by a SQL
     predicate and/or a list of triplet ids."""
-    clauses = []
     params: list = []
-    if where:
-        clauses.append(f"({where})")
+    source = view
     if ids is not None:
-        clauses.append("list_contains(?, triplet_id)")
+        # A hash join on the id list, not a per-row list lookup: the list may hold the whole bank.
+        source = f"{view} SEMI JOIN (SELECT unnest(?::VARCHAR[]) AS _id) AS _ids ON {view}.triplet_id = _ids._id"
         params.append(list(ids))
-    sql = f"SELECT {', '.join(columns)} FROM {view}" + (f" WHERE {' AND '.join(clauses)}" if clauses else "")
+    sql = f"SELECT {', '.join(columns)} FROM {source}" + (f" WHERE ({where})" if where else "")
     import duckdb
 
     con = bank.connect()
@@ -275,7 +274,9 @@ def _stored_embeddings(bank: Bank, model: str, ids: Sequence[str]) -> dict[str, 
     con = bank.connect()
     try:
         table = con.sql(
-            f'SELECT triplet_id, vector FROM "{view}" WHERE list_contains(?, triplet_id)', params=[list(ids)]
+            f'SELECT e.triplet_id, e.vector FROM "{view}" AS e SEMI JOIN (SELECT unnest(?::VARCHAR[]) AS _id) '
+            "AS _ids ON e.triplet_id = _ids._id",
+            params=[list(ids)],
         ).to_arrow_table()
     finally:
         con.close()
