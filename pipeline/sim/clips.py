@@ -9,9 +9,9 @@ HOI4D reader ingests them like downloaded clips. This module lives in ``pipeline
 Per clip (``OUT/<clip>`` = ``ZY2021080000k/Hk/C*/N**/S*/s**/T1``, k = 1…4 in turn):
 
 - RGB, depth (metres → uint16 mm on disk), the 2Dseg palette mask (object parts per
-  ``datasets/synthetic/parts.csv``, right hand 2, left hand per ``categories.csv``; the hand label covers
-  the hand up to the wrist, the drawn forearm stub stays unlabelled), one ``objpose`` entry
-  per frame (the object's box centre, intrinsic-XYZ Euler rotation and dimensions, camera frame),
+  ``datasets/synthetic/parts.csv``, right hand 2, left hand per ``categories.csv``; the hand label
+  covers the drawn forearm stub too, so a frame whose arm lies over the object is not "unoccluded"),
+  one ``objpose`` entry per frame (the object's box centre, intrinsic-XYZ Euler rotation and dimensions, camera frame),
   identity camera poses in ``3Dseg/output.log`` (the camera is fixed), ``camera_params/<camera>/intrin.npy``.
 - Hand pickles for every frame in which the hand is in view: ``kps2D`` = the projection of the model's 21
   joints; ``poseCoeff`` (48) = the wrist rotation (axis-angle, camera frame) and per-joint flexion
@@ -239,7 +239,7 @@ def _choose_grasp(
     table, approach across the line of sight); the best 12 are rendered at quarter size and scored for
     what the camera sees: little of the object hidden by the hand, the contacts on the grasped part in
     view (on the part or on the hand–part boundary), the band where hand and object meet in the image
-    close to the contacts (a clear view of the grasp), the hand in the frame.
+    close to the contacts and on the grasped part (a clear view of the grasp), the hand in the frame.
     """
     hand = rig.model
     weights = np.array([g.weight for g in model.grasps])
@@ -282,7 +282,7 @@ def _choose_grasp(
         alone, alone_part = still.body == obj.body_id, still.mask(obj.body_id, link)
         rig.set_keypoints(kp)
         seen = render(obj.client, small)
-        hand_px = rig.mask(seen.body, forearm=False)
+        hand_px = rig.mask(seen.body)
         occluded = float((hand_px & alone).sum()) / max(1, int(alone.sum()))
         contacts = rig.contact_points(obj.body_id, link, 0.006)
         if len(contacts) == 0:
@@ -305,7 +305,10 @@ def _choose_grasp(
             continue
         spread = np.linalg.norm(band[:, None, :] - small.project(contacts)[None], axis=-1).min(axis=1)
         spread = 4.0 * float(np.percentile(spread, 75))
+        # … and on the grasped part, not on a neighbouring one (a kettle's body behind its handle).
+        elsewhere = float((near_hand & alone & ~alone_part).sum()) / len(band)
         score = comfort + float(visible.mean()) - 2.0 * occluded + 0.5 * float(in_frame) - 0.06 * spread
+        score -= 4.0 * elsewhere
         if score > best_score:
             best, best_score = (T_world_obj, wrist, site), score
     rig.hide()
@@ -479,7 +482,7 @@ def _render(spec: ClipSpec, client: int, merge_backdrop: bool) -> RenderedClip:
         on_obj = frame.body == obj.body_id
         for link, index in palette.items():
             masks[t][on_obj & (frame.link == link)] = index
-        masks[t][rig.mask(frame.body, forearm=False)] = hand_index
+        masks[t][rig.mask(frame.body)] = hand_index
         kp_cam = camera.to_camera(kp_world)
         keypoints_3d[t] = kp_cam
         T_cam_obj = T_cam_world @ T_world_obj

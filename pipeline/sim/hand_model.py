@@ -99,7 +99,7 @@ BONE_RADII: dict[str, tuple[float, float, float, float]] = {
     "pinky": (0.0100, 0.0082, 0.0074, 0.0068),
 }
 PALM_THICKNESS = 0.024
-FOREARM_LENGTH = 0.11
+FOREARM_LENGTH = 0.08
 FOREARM_RADIUS = 0.024
 SKIN_RGBA = (0.86, 0.68, 0.56, 1.0)
 
