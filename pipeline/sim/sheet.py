@@ -26,8 +26,9 @@ def category_frames(seed: int = 0, size: tuple[int, int] = (640, 360), frames: i
         clip = render_clip(spec)
         frame = clip.frames[clip.truth["contact_frame"]].copy()
         label = f"{name} ({clip.truth['split']}): {clip.truth['grasp_type']} on {clip.truth['grasped_part']}"
-        cv2.putText(frame, label, (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 0, 0), 3, cv2.LINE_AA)
-        cv2.putText(frame, label, (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 255), 1, cv2.LINE_AA)
+        (w, h), _ = cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, 0.8, 2)
+        cv2.rectangle(frame, (0, 0), (w + 16, h + 16), (0, 0, 0), -1)
+        cv2.putText(frame, label, (8, h + 8), cv2.FONT_HERSHEY_SIMPLEX, 0.8, (255, 255, 255), 2, cv2.LINE_AA)
         out[name] = frame
     return out
 
