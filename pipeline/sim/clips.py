@@ -39,8 +39,10 @@ a clip whose ``truth.json`` exists is skipped (it is written last).
 from __future__ import annotations
 
 import json
+import multiprocessing
 import time
 import traceback
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -632,8 +634,12 @@ def synth_hoi4d(
     frames: int = DEFAULT_FRAMES,
     categories: list[str] | None = None,
     progress: bool = False,
+    workers: int = 1,
 ) -> SynthReport:
-    """Render and write a set of synthetic clips under ``out`` (see the module docstring)."""
+    """Render and write a set of synthetic clips under ``out`` (see the module docstring).
+
+    ``workers`` > 1 renders clips in that many processes; the clips are the same either way.
+    """
     from tqdm import tqdm
 
     out = Path(out)
@@ -641,22 +647,46 @@ def synth_hoi4d(
     specs = plan_clips(clips, seed, categories, size, frames)
     report = SynthReport()
     start = time.perf_counter()
-    for spec in tqdm(specs, desc="synth clips", unit="clip", disable=not progress):
-        if (out / TRUTH_JSON.format(clip=spec.clip)).is_file():
-            report.skipped.append(spec.clip)
-            continue
-        try:
-            write_synthetic_clip(out, render_clip(spec))
-            report.written.append(spec.clip)
-        except Exception as exc:  # one bad clip must not end the job; it is logged and the set goes on
+    todo = []
+    for spec in specs:
+        (report.skipped if (out / TRUTH_JSON.format(clip=spec.clip)).is_file() else todo).append(spec)
+    report.skipped = [s.clip for s in report.skipped]
+    bar = tqdm(total=len(todo), desc="synth clips", unit="clip", disable=not progress)
+    if workers > 1 and len(todo) > 1:
+        pool = ProcessPoolExecutor(min(workers, len(todo)), mp_context=multiprocessing.get_context("fork"))
+        results = pool.map(_produce, [out] * len(todo), todo)
+    else:
+        pool, results = None, (_produce(out, spec) for spec in todo)
+    try:
+        for spec, failure in zip(todo, results, strict=True):
+            bar.update()
+            if failure is None:
+                report.written.append(spec.clip)
+                continue
             report.failed.append(spec.clip)
             failures = out / FAILURES_FILE
             failures.parent.mkdir(parents=True, exist_ok=True)
             with failures.open("a") as f:
-                record = {"clip": spec.clip, "index": spec.index, "error": f"{type(exc).__name__}: {exc}"}
-                record["traceback"] = traceback.format_exc(limit=4)
-                f.write(json.dumps(record) + "\n")
+                f.write(json.dumps(failure) + "\n")
+    finally:
+        bar.close()
+        if pool is not None:
+            pool.shutdown()
     done = [s.clip for s in specs if (out / TRUTH_JSON.format(clip=s.clip)).is_file()]
     write_release_list(out / RELEASE_FILE, done)
     report.seconds = time.perf_counter() - start
     return report
+
+
+def _produce(out: Path, spec: ClipSpec) -> dict | None:
+    """Render and write one clip; a failure record instead of an exception (the set goes on)."""
+    try:
+        write_synthetic_clip(out, render_clip(spec))
+        return None
+    except Exception as exc:
+        return {
+            "clip": spec.clip,
+            "index": spec.index,
+            "error": f"{type(exc).__name__}: {exc}",
+            "traceback": traceback.format_exc(limit=4),
+        }

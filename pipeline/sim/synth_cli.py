@@ -40,6 +40,7 @@ def synth_hoi4d_command(
         "-c",
         help="Categories to show, repeatable (default: every 'seen' category of datasets/synthetic/categories.csv).",
     ),
+    workers: int = typer.Option(1, "--workers", "-j", min=1, help="Render in this many processes (same clips)."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show the progress bar."),
 ) -> None:
     """Render CLIPS synthetic clips (a hand reaches out, grasps a part, lifts it, puts it down) into OUT.
@@ -54,7 +55,9 @@ def synth_hoi4d_command(
 
     width, height = _parse_size(size)
     try:
-        report = synth_hoi4d(out, clips, seed, (width, height), frames, categories or None, progress=progress)
+        report = synth_hoi4d(
+            out, clips, seed, (width, height), frames, categories or None, progress=progress, workers=workers
+        )
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
     typer.echo(

@@ -122,3 +122,13 @@ def test_cli_verb(tmp_path):
     assert bad.returncode == 2 and "640x360" in bad.stderr
     bad = membank("synth", "hoi4d", str(tmp_path / "e"), "--category", "teapot")
     assert bad.returncode == 2 and "teapot" in bad.stderr
+
+
+def test_workers_give_the_same_clips(tmp_path):
+    one = synth_hoi4d(tmp_path / "a", 3, seed=2, size=(160, 96), frames=12)
+    two = synth_hoi4d(tmp_path / "b", 3, seed=2, size=(160, 96), frames=12, workers=2)
+    assert one.written == two.written and len(one.written) == 3
+    for clip in one.written:
+        a, b = read_truth(tmp_path / "a", clip), read_truth(tmp_path / "b", clip)
+        assert a["contact_points_2d"] == b["contact_points_2d"]
+        np.testing.assert_array_equal(a["part_labels"], b["part_labels"])
