@@ -101,7 +101,7 @@ def load_pretrained(cls, root, subfolder: str | None = None, **kwargs):
         if subfolder:
             kwargs["subfolder"] = subfolder
         model, info = cls.from_pretrained(root, output_loading_info=True, **kwargs)
-    except (OSError, ValueError) as exc:
+    except (OSError, ValueError, RuntimeError) as exc:  # transformers raises RuntimeError on size mismatches
         raise load_error(where, exc) from exc
     finally:
         for n, level in levels.items():

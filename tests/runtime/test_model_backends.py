@@ -123,3 +123,29 @@ def test_feature_coordinates_map_back_to_pixels(weights, dift, name):
     big = cv2.resize(img, (128, 128), interpolation=cv2.INTER_CUBIC)
     scaled = transfer_points(ImageView(img), pts, ImageView(big), be, restrict_to_mask=False)
     np.testing.assert_allclose(scaled.points, (pts + 0.5) * 2 - 0.5, atol=2.0)
+
+
+def test_partly_loadable_weights_are_refused(tmp_path):
+    import json
+
+    from transformers import CLIPVisionConfig, CLIPVisionModelWithProjection
+
+    root = tmp_path / "clip"
+    CLIPVisionModelWithProjection(CLIPVisionConfig(hidden_size=32, intermediate_size=64, num_hidden_layers=1,
+                                                   num_attention_heads=2, image_size=32, patch_size=16,
+                                                   projection_dim=8)).save_pretrained(root)
+    config = json.loads((root / "config.json").read_text())
+    config["projection_dim"] = 12  # the checkpoint's projection is 8 wide
+    (root / "config.json").write_text(json.dumps(config))
+    with pytest.raises(WeightsNotFoundError, match="could not load model weights"):
+        load_embedder("clip", str(root))
+    from transformers import CLIPVisionModel
+
+    bare = tmp_path / "bare"
+    CLIPVisionModel(CLIPVisionConfig(hidden_size=32, intermediate_size=64, num_hidden_layers=1, num_attention_heads=2,
+                                     image_size=32, patch_size=16)).save_pretrained(bare)
+    config = json.loads((bare / "config.json").read_text())
+    config["architectures"] = ["CLIPVisionModelWithProjection"]  # claims a projection the checkpoint lacks
+    (bare / "config.json").write_text(json.dumps(config))
+    with pytest.raises(WeightsNotFoundError, match="missing or of the wrong shape"):
+        load_embedder("clip", str(bare))
