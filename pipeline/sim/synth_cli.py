@@ -43,13 +43,13 @@ def synth_hoi4d_command(
     workers: int = typer.Option(1, "--workers", "-j", min=1, help="Render in this many processes (same clips)."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show the progress bar."),
 ) -> None:
-    """Render CLIPS synthetic clips (a hand reaches out, grasps a part, lifts it, puts it down) into OUT.
+    """Render CLIPS synthetic clips into OUT: a hand reaches out, grasps a part, lifts it and puts it down.
 
-    Writes the real HOI4D tree (mp4, FFV1 depth, palette masks, hand pickles, color.json, objpose,
-    intrinsics, release.txt) so that `membank ingest hoi4d OUT` reads it like downloaded clips, plus the
-    ground truth (grasped part, grasp type, true contact points) under OUT/_truth/. Re-running with the
-    same arguments skips the clips already written; a clip that fails is logged in
-    OUT/_truth/failures.jsonl and the set goes on.
+    Writes the real HOI4D tree (mp4, FFV1 depth, palette masks, hand pickles, color.json, objpose, intrin.npy).
+
+    `membank ingest hoi4d OUT` reads it like downloaded clips; the ground truth goes to OUT/_truth/.
+
+    Re-running skips finished clips; a failing clip is logged in OUT/_truth/failures.jsonl, the set goes on.
     """
     from pipeline.sim.clips import FAILURES_FILE, synth_hoi4d
 
