@@ -11,17 +11,18 @@ from pipeline.sim.episode_record import OUTCOMES  # noqa: E402
 from pipeline.sim.tasks import load_tasks  # noqa: E402
 
 
-def _run(bank, method, task="mug.handle", scene="single", seed=2):
+def _run(bank, methods, task="mug.handle", scene="single", seed=2):
     prep = prepare_episode(load_tasks()[task], scene, seed)
     try:
-        return prep, run_methods(prep, [METHODS[method]], Runtime(bank))[0]
+        return prep, run_methods(prep, [METHODS[m] for m in methods], Runtime(bank))[-1]
     finally:
         prep.close()
 
 
-def test_random_point_episode_is_deterministic_and_scored(tiny_bank):
-    prep_a, a = _run(tiny_bank, "random_point")
-    prep_b, b = _run(tiny_bank, "random_point")
+def test_episode_is_deterministic_scored_and_order_free(tiny_bank):
+    # Same episode twice; the second time another method runs first on the same physics snapshot.
+    prep_a, a = _run(tiny_bank, ["random_point"])
+    prep_b, b = _run(tiny_bank, ["oracle", "random_point"])
     assert np.array_equal(prep_a.observation.color, prep_b.observation.color)
     assert np.array_equal(prep_a.pointing.keypoints_3d, prep_b.pointing.keypoints_3d)
     ja, jb = a.to_json(), b.to_json()
@@ -49,3 +50,17 @@ def test_episode_cli_writes_a_readable_rrd(tiny_bank, tmp_path):
     assert {"scene/camera/image", "summary", "episode/after"} <= paths
     bad = CliRunner().invoke(app, ["episode", "--bank", str(tiny_bank), "--task", "nope.part"])
     assert bad.exit_code == 2 and "unknown task" in bad.output
+
+
+def test_run_eval_wires_suite_records_and_report(tiny_bank, tmp_path):
+    from pipeline.eval import EvalOptions, run_eval
+
+    opts = EvalOptions(bank=tiny_bank, out=tmp_path / "ev", episodes=1, tasks=["hammer.handle"], scenes=["single"],
+                       methods=["random_point"], workers=1, progress=False)
+    report = run_eval(opts)
+    rows = report["suites"]["single/seen"]
+    assert [r["method"] for r in rows] == ["random_point"] and rows[0]["sr"]["n"] == 1
+    assert (tmp_path / "ev" / "report.md").exists() and (tmp_path / "ev" / "sr.png").exists()
+    assert run_eval(opts)["suites"] == report["suites"]  # resumed: nothing left to run, same numbers
+    with pytest.raises(ValueError, match="unknown tasks"):
+        run_eval(EvalOptions(bank=tiny_bank, out=tmp_path / "ev2", tasks=["nope"]))
