@@ -26,28 +26,15 @@ Grasp → Pickup → carry …, see :func:`membank.ingest.hoi4d.actions.interact
    :func:`lift_keypoints` (or MANO forward kinematics with ``mano_dir``); ``gesture`` =
    :func:`membank.hand.canonicalize`.
 
-Lifting 2-D joints with depth (:func:`lift_keypoints`): a joint's pixel often shows something else —
-the object in front of a finger that wraps behind it, or background between fingers. So:
-
-- the hand's robust depth ``D`` = median depth of its mask pixels inside the padded ``kps2D`` box;
-- a joint's depth = median depth of *hand-mask* pixels within a small window around it, accepted only
-  when the joint's own pixel is hand, at least 3 such pixels exist and it lies within ``depth_jump`` of
-  ``D``; then
-  ``joint_depth_offset`` is added (joints lie about half a finger's thickness behind the skin);
-- every other joint is placed on its pixel ray at the template bone length (scaled to this hand from
-  the accepted bones) from its already-placed parent along the kinematic chain. A joint whose pixel
-  shows another surface (the object it wraps behind) must lie behind that surface: it takes the farther
-  ray solution behind it, or the surface depth plus ``joint_depth_offset`` when none is; any other
-  joint takes the solution nearest ``D``. A wrist without a reading gets ``D + joint_depth_offset``.
-
-All lifted joints project exactly onto ``kps2D``.
+3-D joints from ``kps2D`` and depth: :func:`membank.ingest.lifting.lift_keypoints` (robust least squares
+over the joints' ray depths with depth, occlusion, bone-length and hinge-finger terms; see that module).
 """
 
 from __future__ import annotations
 
 import contextlib
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -57,18 +44,10 @@ from membank.camera import Intrinsics
 from membank.ingest.hoi4d import actions, definitions
 from membank.ingest.hoi4d.clip import Hoi4dClip
 from membank.ingest.hoi4d.pickles import HandPickle, HandPoseError, UnsafePickleError
+from membank.ingest.lifting import LiftOptions, lift_keypoints
 
-# Typical adult bone lengths (m) per BONES entry (wrist→CMC/MCP, then along each finger), for lifting.
-_TEMPLATE_BONES = {
-    "thumb": (0.040, 0.035, 0.030, 0.025),
-    "index": (0.090, 0.045, 0.025, 0.022),
-    "middle": (0.088, 0.050, 0.030, 0.024),
-    "ring": (0.082, 0.045, 0.028, 0.023),
-    "pinky": (0.075, 0.035, 0.022, 0.020),
-}
 # Finger radius as a fraction of the wrist–index-MCP distance (≈ 9 mm / 90 mm, generous).
 FINGER_RADIUS_FRACTION = 0.15
-TEMPLATE_BONE_LENGTHS = np.array([length for name in hand.FINGERS for length in _TEMPLATE_BONES[name]])
 
 
 @dataclass(frozen=True)
@@ -83,8 +62,7 @@ class MiningOptions:
     crop_size: int = 256  # stored crop side (0 = native resolution)
     crop_scale: float = 1.25  # crop side / object box side
     min_crop_fraction: float = 150 / 1080  # minimum crop side / frame height
-    depth_jump: float = 0.06  # m, joint depth farther than this from the hand's depth is rejected
-    joint_depth_offset: float = 0.008  # m, joint centre behind the visible skin
+    lift: LiftOptions = field(default_factory=LiftOptions)  # lifting kps2D to 3-D with depth
     min_component_pixels: int = 20
     sides: tuple[str, ...] = ("right", "left")
     mano_dir: Path | None = None  # MANO_RIGHT/LEFT model folder: 3-D joints by forward kinematics
@@ -191,7 +169,7 @@ def _find_contact(clip, side, hand_index, category, window, pickle_frames, opt, 
         except UnsafePickleError as exc:
             raise StageError("hands", str(exc)) from exc
         idx = clip.mask(t)
-        hand_mask = _hand_mask(idx, hand_index, hp.kps2d, opt.hand_box_pad)
+        hand_mask = hand_mask_of(idx, hand_index, hp.kps2d, opt.hand_box_pad)
         if not hand_mask.any():
             continue
         obj = np.isin(idx, obj_indices)
@@ -213,7 +191,8 @@ def _find_contact(clip, side, hand_index, category, window, pickle_frames, opt, 
     return None
 
 
-def _hand_mask(idx: np.ndarray, hand_index: int, kps2d: np.ndarray, pad: float) -> np.ndarray:
+def hand_mask_of(idx: np.ndarray, hand_index: int, kps2d: np.ndarray, pad: float) -> np.ndarray:
+    """``(H, W)`` bool: palette ``hand_index`` pixels of mask ``idx`` inside the ``kps2d`` box padded by ``pad``."""
     mask = idx == hand_index
     x0, y0 = kps2d.min(axis=0)
     x1, y1 = kps2d.max(axis=0)
@@ -484,74 +463,4 @@ def keypoints_3d(hp: HandPickle, side: str, depth: np.ndarray, hand_mask: np.nda
         from membank.ingest.mano import mano_joints
 
         return mano_joints(opt.mano_dir, hp.pose_coeff, hp.beta, hp.trans, side), "mano"
-    return lift_keypoints(hp.kps2d, depth, hand_mask, K, opt), "depth"
-
-
-def lift_keypoints(kps2d: np.ndarray, depth: np.ndarray, hand_mask: np.ndarray, K: Intrinsics,
-                   opt: MiningOptions | None = None) -> np.ndarray:
-    """Lift ``(21, 2)`` px joints to ``(21, 3)`` m camera-frame joints with depth (see the module docstring).
-
-    Raises ``ValueError`` when the hand mask has no depth readings at all.
-    """
-    opt = opt or MiningOptions()
-    kps = np.asarray(kps2d, float)
-    h, w = depth.shape
-    valid = hand_mask & (depth > 0)
-    x0, y0 = kps.min(axis=0)
-    x1, y1 = kps.max(axis=0)
-    if not valid.any():
-        raise ValueError("cannot lift hand keypoints: no depth readings on the hand mask")
-    D = float(np.median(depth[valid]))
-    r = max(2, int(round(0.06 * max(x1 - x0, y1 - y0))))
-    z = np.full(hand.NUM_JOINTS, np.nan)
-    for j, (u, v) in enumerate(kps):
-        iu, iv = int(round(u)), int(round(v))
-        ys, xs = slice(max(iv - r, 0), min(iv + r + 1, h)), slice(max(iu - r, 0), min(iu + r + 1, w))
-        win = depth[ys, xs][valid[ys, xs]]
-        # a joint whose own pixel is not hand is hidden (by the object, or off the mask): no direct reading
-        on_hand = 0 <= iu < w and 0 <= iv < h and valid[iv, iu]
-        if on_hand and win.size >= 3:
-            dj = float(np.median(win))
-            if abs(dj - D) <= opt.depth_jump:
-                z[j] = dj + opt.joint_depth_offset
-    rays = K.deproject(kps, np.ones(hand.NUM_JOINTS))
-    pts = rays * z[:, None]
-    accepted = np.isfinite(z)
-    parents, children = np.array(hand.BONES).T
-    both = accepted[parents] & accepted[children]
-    if both.sum() >= 2:
-        observed = np.linalg.norm(pts[children[both]] - pts[parents[both]], axis=1)
-        scale = float(np.clip(np.median(observed / TEMPLATE_BONE_LENGTHS[both]), 0.6, 1.5))
-    else:
-        scale = 1.0
-    if not accepted[hand.WRIST]:
-        pts[hand.WRIST] = rays[hand.WRIST] * (D + opt.joint_depth_offset)
-    for b, (p, c) in enumerate(hand.BONES):  # parents come before children in BONES
-        if accepted[c]:
-            continue
-        pts[c] = _place_on_ray(rays[c], pts[p], TEMPLATE_BONE_LENGTHS[b] * scale, kps[c], depth, hand_mask, D, opt)
-    return pts
-
-
-def _place_on_ray(ray, parent, length, uv, depth, hand_mask, D, opt) -> np.ndarray:
-    """Point on ``ray`` at ``length`` from ``parent``.
-
-    A joint whose pixel shows a non-hand surface is hidden behind it: the farther solution that is not
-    in front of that surface (or the surface itself plus ``joint_depth_offset``). Otherwise the solution
-    nearest the hand depth ``D``. Without a solution, the ray point closest to the parent.
-    """
-    d = ray / np.linalg.norm(ray)
-    b = float(d @ parent)
-    disc = b * b - float(parent @ parent) + length * length
-    h, w = depth.shape
-    iu, iv = int(round(uv[0])), int(round(uv[1]))
-    inside = 0 <= iu < w and 0 <= iv < h
-    seen = float(depth[iv, iu]) if inside and not hand_mask[iv, iu] else 0.0
-    roots = [b - np.sqrt(disc), b + np.sqrt(disc)] if disc >= 0 else []
-    if seen > 0:
-        behind = [lam for lam in roots if lam * d[2] >= seen]
-        return d * (max(behind) if behind else (seen + opt.joint_depth_offset) / d[2])
-    ahead = [lam for lam in roots if lam > 0]
-    if not ahead:
-        return d * max(b, 1e-3)
-    return d * min(ahead, key=lambda lam: abs(lam * d[2] - D))
+    return lift_keypoints(hp.kps2d, depth, hand_mask, K, opt.lift, side), "depth"

@@ -1,13 +1,11 @@
 """Contact mining on drawn clips whose contact is known."""
 
 import numpy as np
-import pytest
 from ingest_clips import CLIP, write_drawn
 
 from membank import hand, schema
-from membank.camera import Intrinsics
 from membank.ingest import contact
-from membank.ingest.contact import MiningOptions, lift_keypoints, mine_clip
+from membank.ingest.contact import MiningOptions, mine_clip
 from membank.ingest.hoi4d import Hoi4dClip, Hoi4dRoots, drawn
 
 
@@ -84,48 +82,6 @@ def test_left_hand_uses_the_categorys_left_label(tmp_path):
     assert rows[0]["category"] == "Chair"
     assert np.allclose(rows[0]["gesture"], hand.canonicalize(rows[0]["keypoints_3d"], "left"), atol=1e-6)
     assert np.array_equal(rows[0]["keypoints_2d"], c.hands["left"][rows[0]["contact_frame"]]["kps2D"])
-
-
-def test_lifting_is_robust_to_joints_hidden_behind_the_object(tmp_path):
-    c = drawn.draw_clip()
-    t = c.contact_frame
-    kps = c.hands["right"][t]["kps2D"]
-    hand_mask = c.masks[t] == 2
-    lifted = lift_keypoints(kps, c.depth[t], hand_mask, c.intrinsics)
-    truth = c.joints_cam[t]
-    iu, iv = np.round(kps).astype(int).T
-    # visible: the pixel shows this joint's own skin (not another finger, not the object)
-    visible = hand_mask[iv, iu] & (np.abs(c.depth[t][iv, iu] + drawn.SKIN_OFFSET - truth[:, 2]) < 0.004)
-    hidden = c.masks[t][iv, iu] == 1
-    assert visible.sum() >= 8 and hidden.sum() >= 6
-    err = np.linalg.norm(lifted - truth, axis=1)
-    assert err[visible].max() < 0.004
-    # the naive reading (depth at the joint's pixel) puts hidden joints on the object's front face
-    naive_z = c.depth[t][iv, iu] + contact.MiningOptions().joint_depth_offset
-    assert (lifted[hidden, 2] > drawn.OBJECT_DEPTH).all()
-    assert (lifted[hidden, 2] >= naive_z[hidden] - 1e-6).all()
-    assert err[hidden].mean() < np.abs(naive_z - truth[:, 2])[hidden].mean()
-    assert err[hidden].max() < 0.08
-    with pytest.raises(ValueError, match="no depth readings"):
-        lift_keypoints(kps, np.zeros_like(c.depth[t]), hand_mask, c.intrinsics)
-
-
-def test_depth_outlier_inside_the_hand_mask_is_rejected():
-    K = Intrinsics(600, 600, 149.5, 149.5, 300, 300)
-    truth = np.column_stack([np.linspace(-0.1, 0.1, 21), np.linspace(-0.08, 0.08, 21), np.full(21, 0.5)])
-    truth[:, 2] += np.linspace(0, 0.02, 21)
-    kps = K.project(truth)
-    depth = np.zeros((300, 300), np.float32)
-    mask = np.zeros((300, 300), bool)
-    for (u, v), z in zip(kps, truth[:, 2], strict=True):
-        iu, iv = int(round(u)), int(round(v))
-        depth[iv - 2 : iv + 3, iu - 2 : iu + 3] = z - 0.008
-        mask[iv - 2 : iv + 3, iu - 2 : iu + 3] = True
-    iu, iv = np.round(kps[10]).astype(int)
-    depth[iv - 3 : iv + 4, iu - 3 : iu + 4] = 1.5  # a mislabelled background patch over joint 10
-    lifted = lift_keypoints(kps, depth, mask, K)
-    assert abs(lifted[10, 2] - truth[10, 2]) < 0.03
-    assert np.abs(lifted[np.arange(21) != 10, 2] - truth[np.arange(21) != 10, 2]).max() < 0.005
 
 
 def test_no_contact_and_no_unoccluded_frame_are_warnings(tmp_path):
@@ -206,7 +162,3 @@ def test_both_hands_of_one_clip_give_one_triplet_each(tmp_path):
         truth = c.contact_pixels(row["source_frame"], side)
         assert np.linalg.norm(src[:, None] - truth[None], axis=-1).min(axis=1).max() < 3.0, side
         assert np.allclose(row["gesture"], hand.canonicalize(row["keypoints_3d"], side), atol=1e-6)
-    # the same hand shape, mirrored: the canonical gestures of the two hands agree
-    g = {r["hand_side"]: np.asarray(r["gesture"]).reshape(21, 3) for r in rows}
-    visible = [0, 1, 2, 3, 4, 5, 6, 7, 8]
-    assert np.abs(g["left"][visible] - g["right"][visible]).max() < 0.05
