@@ -181,7 +181,8 @@ class Location:
             return
         target = self.local_path()
         target.parent.mkdir(parents=True, exist_ok=True)
-        tmp = target.with_name(f".tmp-{uuid.uuid4().hex}-{target.name}")
+        # the temp name must not end like the target: a reader globbing "*.parquet" would see a half-written file
+        tmp = target.with_name(f".tmp-{uuid.uuid4().hex}-{target.name}.partial")
         try:
             with self.fs.open_output_stream(str(tmp)) as out:
                 write(out)
