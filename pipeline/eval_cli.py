@@ -40,7 +40,8 @@ def episode(
     methods: list[str] | None = typer.Option(
         None, "--method", "-m",
         help="Method(s) to run on the episode (repeat or comma-separate): full, no_pointing, no_transfer, "
-        "no_rotation, no_grasp_gesture, no_generator, robo_abc, ram, random_point, backend:<name>. Default: full.",
+        "no_rotation, no_grasp_gesture, no_generator, robo_abc, ram, random_point, oracle (reference: the true "
+        "target point and intended orientation), backend:<name>. Default: full.",
     ),
     backend: str | None = typer.Option(None, "--backend", help="Default feature backend (default: the runtime's)."),
     backend_weights: list[str] | None = typer.Option(
