@@ -16,7 +16,7 @@ kept here as the baseline only) and with :func:`membank.ingest.lifting.lift_keyp
   bank of true gestures would return;
 - ms per hand.
 
-    .venv/bin/python benchmarks/keypoint_lifting.py                     # 10 clips, seed 11, 640×360
+    .venv/bin/python benchmarks/keypoint_lifting.py                     # 12 clips, seed 5, 640×360
     .venv/bin/python benchmarks/keypoint_lifting.py --root OUT [OUT…]   # existing `membank synth hoi4d` OUTs
 """
 
@@ -142,8 +142,8 @@ def _unit(v: np.ndarray) -> np.ndarray:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--root", type=Path, nargs="+", help="existing synthetic HOI4D root(s) (default: render one)")
-    parser.add_argument("--clips", type=int, default=10)
-    parser.add_argument("--seed", type=int, default=11)
+    parser.add_argument("--clips", type=int, default=12)
+    parser.add_argument("--seed", type=int, default=5)
     parser.add_argument("--size", default="640x360")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:

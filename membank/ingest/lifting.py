@@ -6,8 +6,11 @@ joint, its depth ``z_j``, is unknown. :func:`lift_keypoints` solves the 21 depth
 ``s`` with :func:`scipy.optimize.least_squares`, every residual in units of its own tolerance:
 
 **(a) Depth.** A joint whose window (radius ≈ 6 % of the hand's 2-D box) holds hand-mask pixels with
-depth reads their median ``d_j`` and wants ``z_j = d_j + joint_depth_offset`` (the joint centre is about a
-finger radius behind the visible skin), σ = ``depth_sigma``. Such a reading is often *another* part of the
+depth reads their median ``d_j`` and wants ``z_j = d_j + o_j``, σ = ``depth_sigma``: the joint centre is
+behind the visible skin by about half the hand's thickness there, ``o_j`` = ``palm_depth_offset`` at the
+wrist, CMC and MCPs (an adult palm is ≈ 3 cm thick), ``joint_depth_offset`` at the PIP/DIP/IP (a finger's
+radius), ``tip_depth_offset`` at the tips (the tip point is near the end of the finger's skin).
+Such a reading is often *another* part of the
 hand: a curled finger in front of a knuckle, the back of the palm in front of fingers curled behind it.
 So (1) a joint whose pixel lies within ``finger_radius`` (in the image) of a phalanx that does not end at
 it, or, for a finger joint, on the palm (the hull of wrist, CMC and MCPs, grown by that radius), reads
@@ -15,7 +18,7 @@ with the wider ``covered_sigma``; (2) readings use a Cauchy loss, which stops li
 that the skeleton (b, c) contradicts instead of bending the skeleton to it; (3) readings farther than
 ``depth_jump`` from the hand's median depth are dropped. When the joint's own pixel shows a non-hand
 surface in front of the nearby hand skin (the object the finger wraps behind), the joint is *hidden*: no
-reading, and a one-sided residual keeps it at least ``joint_depth_offset`` behind that surface; a joint
+reading, and a one-sided residual keeps it at least ``o_j`` behind that surface; a joint
 on a hand pixel is likewise never in front of what its pixel shows (one-sided, soft-L1). A non-hand
 surface *behind* the nearby skin (the object under a finger whose 2-D joint is a little off the mask,
 background) bounds nothing. Joints hidden behind the object thus land behind it at anatomical
@@ -38,10 +41,13 @@ MCP and 10° at the PIP and DIP (``flexion_sigma``). The palmar normal is (index
 a plausible hand; they choose between the two depths a bone length alone leaves for a joint without a
 reading (nearer or farther than its parent), which is what decides a hidden finger.
 
-The start point: readings where accepted, hidden joints just behind their occluder, the rest at the hand's
-median depth; the scale from the bones between read joints. A Cauchy-loss solve from a wrong start can
-settle in a bad local minimum (a finger flipped towards the camera), so the result is the best of four
-starts by final cost, with every joint lacking a trusted reading moved −2, 0, +2, +4 cm along its ray.
+The start points: trusted readings as read, hidden joints just behind their occluder, the rest at the
+hand's median depth, the scale from the links between trusted joints; every joint lacking a trusted
+reading moved −2, 0, +2, +4 cm along its ray; and each of these four again with the finger joints
+re-placed along their chains at template length from their parents, picking of the two points on the
+ray the one that is behind its occluder and bends the finger towards the palm least. The Cauchy loss and
+the flip ambiguity give local minima (a finger flipped towards the camera), so all eight are solved and
+the lowest final cost wins (≈ 0.3–0.5 s per hand on one core).
 Every output joint projects exactly onto ``kps2D``.
 """
 
@@ -80,7 +86,9 @@ _PARENT = {c: p for p, c in hand.BONES}
 class LiftOptions:
     """Tolerances of :func:`lift_keypoints` (metres, or relative where said)."""
 
-    joint_depth_offset: float = 0.008  # joint centre behind the visible skin (about a finger radius)
+    palm_depth_offset: float = 0.014  # wrist, CMC and MCP centres behind the visible skin
+    joint_depth_offset: float = 0.010  # PIP, DIP and IP centres behind the visible skin (a finger radius)
+    tip_depth_offset: float = 0.006  # fingertip points behind the visible skin
     finger_radius: float = 0.009  # a joint this close (in the image) to another part of the hand may be hidden by it
     depth_jump: float = 0.12  # a reading farther than this from the hand's median depth is dropped
     depth_sigma: float = 0.004  # tolerance of a depth reading
@@ -98,6 +106,7 @@ class _Observations:
     rays: np.ndarray  # (21, 3) rays with z = 1
     read: np.ndarray  # (21,) bool, joint has an accepted reading
     reading: np.ndarray  # (21,) m, joint-centre depth wanted by the reading (valid where ``read``)
+    offset: np.ndarray  # (21,) m, joint centre behind the visible skin
     sigma: np.ndarray  # (21,) m, tolerance of each reading (wider where another part of the hand may show)
     hidden: np.ndarray  # (21,) bool, own pixel shows a surface in front of the hand
     front: np.ndarray  # (21,) m, depth of what the joint's own pixel shows (0 = nothing)
@@ -123,8 +132,8 @@ def lift_keypoints(kps2d: np.ndarray, depth: np.ndarray, hand_mask: np.ndarray, 
     opt = options or LiftOptions()
     obs = _observe(np.asarray(kps2d, float), depth, hand_mask, K, opt, side)
     best = None
-    for push in _PUSHES:
-        x0 = _start(obs, opt, push)
+    starts = [_start(obs, opt, push) for push in _PUSHES]
+    for x0 in [*starts, *(_chain_start(obs, opt, x) for x in starts)]:
         fit = least_squares(_residuals, x0, jac=_jacobian, args=(obs, opt), method="trf", x_scale="jac", max_nfev=200)
         if best is None or fit.cost < best.cost:
             best = fit
@@ -141,6 +150,9 @@ def _observe(kps: np.ndarray, depth: np.ndarray, hand_mask: np.ndarray, K: Intri
     extent = float((kps.max(axis=0) - kps.min(axis=0)).max())
     r = max(2, int(round(0.06 * extent)))
     n = hand.NUM_JOINTS
+    offset = np.full(n, opt.joint_depth_offset)
+    offset[list(_PALM)] = opt.palm_depth_offset
+    offset[list(hand.FINGERTIPS)] = opt.tip_depth_offset
     read, hidden = np.zeros(n, bool), np.zeros(n, bool)
     reading, front = np.zeros(n), np.zeros(n)
     for j, (u, v) in enumerate(kps):
@@ -161,11 +173,11 @@ def _observe(kps: np.ndarray, depth: np.ndarray, hand_mask: np.ndarray, K: Intri
             hidden[j] = seen < (skin if skin is not None else median)
             front[j] = seen if hidden[j] else 0.0
         if skin is not None and not hidden[j]:
-            read[j], reading[j] = True, skin + opt.joint_depth_offset
+            read[j], reading[j] = True, skin + offset[j]
     sigma = np.where(_covered(kps, opt.finger_radius * K.fx / median), opt.covered_sigma, opt.depth_sigma)
     rays = K.deproject(kps, np.ones(n))
     chirality = {"right": 1.0, "left": -1.0}[side]
-    return _Observations(rays, read, reading, sigma, hidden, front, median, chirality)
+    return _Observations(rays, read, reading, offset, sigma, hidden, front, median, chirality)
 
 
 _PHALANGES = np.array([(p, c) for p, c in hand.BONES if p != hand.WRIST])
@@ -195,9 +207,9 @@ def _covered(kps: np.ndarray, radius_px: float) -> np.ndarray:
 def _start(obs: _Observations, opt: LiftOptions, push: float) -> np.ndarray:
     """Initial depths: trusted readings as read; everything else ``push`` farther than its first guess."""
     trusted = obs.read & (obs.sigma <= opt.depth_sigma)
-    z = np.full(hand.NUM_JOINTS, obs.median + opt.joint_depth_offset)
+    z = obs.median + obs.offset
     z[obs.read] = obs.reading[obs.read]
-    z[obs.hidden] = obs.front[obs.hidden] + 2 * opt.joint_depth_offset
+    z[obs.hidden] = obs.front[obs.hidden] + 2 * obs.offset[obs.hidden]
     z[~trusted] += push
     pts = obs.rays * z[:, None]
     both = trusted[_LINKS[:, 0]] & trusted[_LINKS[:, 1]]
@@ -206,6 +218,41 @@ def _start(obs: _Observations, opt: LiftOptions, push: float) -> np.ndarray:
         observed = np.linalg.norm(pts[_LINKS[both, 1]] - pts[_LINKS[both, 0]], axis=1)
         scale = float(np.clip(np.median(observed / _LINK_LENGTHS[both]), 0.7, 1.4))
     return np.append(z, np.log(scale))
+
+
+def _chain_start(obs: _Observations, opt: LiftOptions, x: np.ndarray) -> np.ndarray:
+    """``x`` with every finger joint lacking a trusted reading re-placed along its chain: on its ray at
+    s × template from its parent, taking of the two such points the one behind its occluder (if hidden)
+    that bends the finger towards the palm the least (the flip a bone length alone cannot decide)."""
+    trusted = obs.read & (obs.sigma <= opt.depth_sigma)
+    pts = obs.rays * x[: hand.NUM_JOINTS, None]
+    s = float(np.exp(x[-1]))
+    palmar = obs.chirality * _unit(np.cross(pts[hand.INDEX_MCP] - pts[hand.WRIST],
+                                            pts[hand.PINKY_MCP] - pts[hand.WRIST]))
+    lengths = dict(zip(hand.BONES, TEMPLATE_BONE_LENGTHS, strict=True))
+    for chain in _CHAINS:
+        axis = np.cross(_unit(pts[chain[1]] - pts[chain[0]]), palmar)
+        for k in range(2, len(chain)):
+            j, parent = chain[k], chain[k - 1]
+            if trusted[j]:
+                continue
+            d = obs.rays[j] / np.linalg.norm(obs.rays[j])
+            b = float(d @ pts[parent])
+            disc = b * b - float(pts[parent] @ pts[parent]) + (s * lengths[(parent, j)]) ** 2
+            roots = [lam for lam in ([b - np.sqrt(disc), b + np.sqrt(disc)] if disc > 0 else [b]) if lam > 0]
+            prev = _unit(pts[parent] - pts[chain[k - 2]])
+            badness = [_placement_badness(obs, j, d * lam, pts[parent], prev, axis) for lam in roots]
+            pts[j] = d * (roots[int(np.argmin(badness))] if roots else b)
+    return np.append(pts[:, 2] / obs.rays[:, 2], x[-1])
+
+
+def _placement_badness(obs: _Observations, j: int, point: np.ndarray, parent: np.ndarray, prev: np.ndarray,
+                       axis: np.ndarray) -> float:
+    """How implausible joint ``j`` at ``point`` is: in front of its occluder (if hidden) ≫ bent backwards >
+    bent at all."""
+    new = _unit(point - parent)
+    in_front = max(obs.front[j] + obs.offset[j] - point[2], 0.0) if obs.hidden[j] else 0.0
+    return 100.0 * in_front + max(-float(np.cross(prev, new) @ axis), 0.0) + 1.0 - float(prev @ new)
 
 
 def _robust(r: np.ndarray, kind: str) -> np.ndarray:
@@ -233,7 +280,7 @@ def _residuals(x: np.ndarray, obs: _Observations, opt: LiftOptions) -> np.ndarra
     # (a) depth: readings (Cauchy), hidden joints behind their occluder, nothing in front of a joint's pixel
     reads = _robust((z[..., obs.read] - obs.reading[obs.read]) / obs.sigma[obs.read], "cauchy")
     seen = obs.front > 0
-    wall = np.where(obs.hidden, obs.front + opt.joint_depth_offset, obs.front)
+    wall = np.where(obs.hidden, obs.front + obs.offset, obs.front)
     behind = np.maximum(wall[seen] - z[..., seen], 0.0) / opt.depth_sigma
     # (b) bones and palm links at s × template, and the size prior
     length = np.linalg.norm(pts[..., _LINKS[:, 1], :] - pts[..., _LINKS[:, 0], :], axis=-1)
@@ -254,7 +301,8 @@ def _residuals(x: np.ndarray, obs: _Observations, opt: LiftOptions) -> np.ndarra
     turn = np.einsum("...ki,...i->...k", np.cross(d[..., 1:, :-1, :], d[..., 1:, 1:, :]), axis)  # (..., 4, 3)
     extend = np.maximum(_HYPEREXTENSION - turn, 0.0) / opt.flexion_sigma
     extend = extend.reshape(*extend.shape[:-2], -1)
-    return np.concatenate([reads, _robust(behind, "soft_l1"), bones, size, planar, zigzag, fold, extend], axis=-1)
+    priors = _robust(np.concatenate([planar, zigzag, fold, extend], axis=-1), "soft_l1")
+    return np.concatenate([reads, _robust(behind, "soft_l1"), bones, size, priors], axis=-1)
 
 
 def _jacobian(x: np.ndarray, obs: _Observations, opt: LiftOptions) -> np.ndarray:

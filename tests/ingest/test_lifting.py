@@ -128,7 +128,7 @@ def test_lifted_joints_are_near_the_truth_with_joints_hidden_behind_the_object(f
 def test_reading_every_joint_at_its_pixel_is_much_worse_than_lifting():
     s = _scene(0.7)
     iu, iv = np.round(s.kps).astype(int).T
-    naive = K.deproject(s.kps, s.depth[iv, iu] + LiftOptions().joint_depth_offset)
+    naive = K.deproject(s.kps, s.depth[iv, iu] + LiftOptions().joint_depth_offset)  # one finger radius
     lifted = lift_keypoints(s.kps, s.depth, s.hand_mask, K)
     assert _gesture_rms(lifted, s.truth) < 0.5 * _gesture_rms(naive, s.truth)
 
