@@ -18,6 +18,7 @@ kept here as the baseline only) and with :func:`membank.ingest.lifting.lift_keyp
 
     .venv/bin/python benchmarks/keypoint_lifting.py                     # 12 clips, seed 5, 640×360
     .venv/bin/python benchmarks/keypoint_lifting.py --root OUT [OUT…]   # existing `membank synth hoi4d` OUTs
+    .venv/bin/python benchmarks/keypoint_lifting.py --depth-noise 3 --pixel-noise 2   # sensor + fit noise
 """
 
 from __future__ import annotations
@@ -135,6 +136,16 @@ def _figures(lifted, truths, sides, clips, types, visible, seconds) -> dict[str,
     }
 
 
+def _perturbed(samples: list, depth_sigma: float, pixel_sigma: float) -> list:
+    """Samples with Gaussian noise on the depth readings (zeros stay zero) and on the 2-D joints (seeded)."""
+    rng = np.random.default_rng(0)
+    out = []
+    for clip, side, grasp, kps, depth, mask, K, truth in samples:
+        noisy = np.where(depth > 0, depth + rng.normal(0, depth_sigma, depth.shape), 0).astype(np.float32)
+        out.append((clip, side, grasp, kps + rng.normal(0, pixel_sigma, kps.shape), noisy, mask, K, truth))
+    return out
+
+
 def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.linalg.norm(v, axis=1, keepdims=True)
 
@@ -145,6 +156,8 @@ def main() -> None:
     parser.add_argument("--clips", type=int, default=12)
     parser.add_argument("--seed", type=int, default=5)
     parser.add_argument("--size", default="640x360")
+    parser.add_argument("--depth-noise", type=float, default=0.0, help="Gaussian depth noise, mm (sensor-like)")
+    parser.add_argument("--pixel-noise", type=float, default=0.0, help="Gaussian kps2D noise, px (a fitted hand)")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         roots = args.root
@@ -160,6 +173,9 @@ def main() -> None:
         samples = [s for root in roots for s in _hands(root)]
     if len(samples) < 2:
         raise SystemExit(f"only {len(samples)} triplets mined; need at least 2 clips with contacts")
+    if args.depth_noise or args.pixel_noise:
+        samples = _perturbed(samples, args.depth_noise / 1000, args.pixel_noise)
+        print(f"perturbed: depth noise {args.depth_noise:g} mm, kps2D noise {args.pixel_noise:g} px")
     clips, sides, types = (list(x) for x in zip(*[s[:3] for s in samples], strict=True))
     truths = [s[7] for s in samples]
     visible = np.stack([s[5][np.clip(np.round(s[3][:, 1]).astype(int), 0, s[5].shape[0] - 1),
