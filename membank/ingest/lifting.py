@@ -5,24 +5,24 @@ HOI4D stores ``kps2D`` (21×2 px, the projection of the fitted hand), not the 3-
 joint, its depth ``z_j``, is unknown. :func:`lift_keypoints` solves the 21 depths plus one hand-size scale
 ``s`` with :func:`scipy.optimize.least_squares`, every residual in units of its own tolerance:
 
-**(a) Depth.** A joint whose window (radius ≈ 6 % of the hand's 2-D box) holds hand-mask pixels with
-depth reads their median ``d_j`` and wants ``z_j = d_j + o_j``, σ = ``depth_sigma``: the joint centre is
-behind the visible skin by about half the hand's thickness there, ``o_j`` = ``palm_depth_offset`` at the
-wrist, CMC and MCPs (an adult palm is ≈ 3 cm thick), ``joint_depth_offset`` at the PIP/DIP/IP (a finger's
-radius), ``tip_depth_offset`` at the tips (the tip point is near the end of the finger's skin).
-Such a reading is often *another* part of the
-hand: a curled finger in front of a knuckle, the back of the palm in front of fingers curled behind it.
-So (1) a joint whose pixel lies within ``finger_radius`` (in the image) of a phalanx that does not end at
-it, or, for a finger joint, on the palm (the hull of wrist, CMC and MCPs, grown by that radius), reads
-with the wider ``covered_sigma``; (2) readings use a Cauchy loss, which stops listening to a reading
-that the skeleton (b, c) contradicts instead of bending the skeleton to it; (3) readings farther than
-``depth_jump`` from the hand's median depth are dropped. When the joint's own pixel shows a non-hand
-surface in front of the nearby hand skin (the object the finger wraps behind), the joint is *hidden*: no
-reading, and a one-sided residual keeps it at least ``o_j`` behind that surface; a joint
-on a hand pixel is likewise never in front of what its pixel shows (one-sided, soft-L1). A non-hand
-surface *behind* the nearby skin (the object under a finger whose 2-D joint is a little off the mask,
-background) bounds nothing. Joints hidden behind the object thus land behind it at anatomical
-distances from their visible neighbours instead of on the occluder's face.
+**(a) Depth.** A joint whose window (radius ≈ 6 % of the hand's 2-D box) holds hand-mask pixels with depth
+reads their median ``d_j`` and wants ``z_j = d_j + o_j``, σ = ``depth_sigma``: the joint centre is behind
+the visible skin by about half the hand's thickness there, ``o_j`` = ``palm_depth_offset`` at the wrist, CMC
+and MCPs (an adult palm is ≈ 3 cm thick), ``joint_depth_offset`` at the PIP/DIP/IP (a finger's radius),
+``tip_depth_offset`` at the tips (the tip point is near the end of the finger's skin). Such a reading is
+often *another* part of the hand: a curled finger in front of a knuckle, the back of the palm in front of
+fingers curled behind it. So (1) a joint whose pixel lies within ``finger_radius`` (in the image) of a
+phalanx that does not end at it, or, for a finger joint, on the palm (the hull of wrist, CMC and MCPs, grown
+by that radius), reads with the wider ``covered_sigma`` (dropping such readings did better on clean
+synthetic depth but worse with 3 mm depth and 2 px keypoint noise); (2) readings use a Cauchy loss, which
+stops listening to a reading that the skeleton (b, c) contradicts instead of bending the skeleton to it; (3)
+readings farther than ``depth_jump`` from the hand's median depth are dropped. When the joint's own pixel
+shows a non-hand surface in front of the nearby hand skin (the object the finger wraps behind), the joint is
+*hidden*: no reading, and a one-sided residual keeps it at least ``o_j`` behind that surface; a joint on a
+hand pixel is likewise never in front of what its pixel shows (one-sided, soft-L1). A non-hand surface
+*behind* the nearby skin (the object under a finger whose 2-D joint is a little off the mask, background)
+bounds nothing. Joints hidden behind the object thus land behind it at anatomical distances from their
+visible neighbours instead of on the occluder's face.
 
 **(b) Bone lengths.** Each of the 20 :data:`membank.hand.BONES` and four palm links between knuckles
 (which fix the palm, i.e. the frame of the canonical gesture) should measure ``s ×`` an adult template
