@@ -64,3 +64,25 @@ def test_run_eval_wires_suite_records_and_report(tiny_bank, tmp_path):
     assert run_eval(opts)["suites"] == report["suites"]  # resumed: nothing left to run, same numbers
     with pytest.raises(ValueError, match="unknown tasks"):
         run_eval(EvalOptions(bank=tiny_bank, out=tmp_path / "ev2", tasks=["nope"]))
+
+
+def test_methods_map_onto_decide_configs(tiny_bank):
+    from types import SimpleNamespace
+
+    from pipeline.eval import resolve_methods
+
+    tasks = load_tasks()
+    rt = Runtime(tiny_bank, weights={"clip": "/models/clip"})
+    prep = SimpleNamespace(task=tasks["mug.handle"], candidate_seed=7)
+    by = {m.name: rt.decide_config(prep, m) for m in resolve_methods(list(METHODS), backends=["clip"])
+          if m.retrieval not in ("random", "oracle")}
+    assert by["full"].retrieval == "gesture" and by["full"].grasp_gesture and by["full"].rotation
+    assert by["full"].candidate_config.seed == 7
+    assert not by["no_pointing"].pointing and not by["no_generator"].generator and not by["no_transfer"].transfer
+    assert by["robo_abc"].retrieval == "image" and by["robo_abc"].tta and by["robo_abc"].fuse == "mean"
+    assert not by["robo_abc"].grasp_gesture and not by["no_grasp_gesture"].grasp_gesture
+    assert by["ram"].retrieval == "category" and by["ram"].category == "Mug"
+    assert by["backend:clip"].backend == "clip" and by["backend:clip"].weights == {"clip": "/models/clip"}
+    # A category the bank lacks (unseen): RAM falls back to image retrieval over the whole bank.
+    unseen = rt.decide_config(SimpleNamespace(task=tasks["pan.handle"], candidate_seed=0), METHODS["ram"])
+    assert unseen.retrieval == "image" and unseen.category is None
