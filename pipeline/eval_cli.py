@@ -34,7 +34,7 @@ def _weights(items: list[str] | None) -> dict[str, str]:
 
 def episode(
     bank: Path = typer.Option(..., "--bank", help="Affordance memory bank (a folder made by `membank ingest`)."),
-    task: str = typer.Option(..., "--task", help="Task name from datasets/synthetic/tasks.csv, e.g. mug.handle."),
+    task: str = typer.Option(..., "--task", help="Task name from pipeline/sim/tables/tasks.csv, e.g. mug.handle."),
     scene: str = typer.Option("clutter", "--scene", help="'single' (the object alone) or 'clutter' (3–6 objects)."),
     seed: int = typer.Option(0, "--seed", help="Episode seed: same task, scene and seed → the same episode."),
     methods: list[str] | None = typer.Option(

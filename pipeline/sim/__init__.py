@@ -1,6 +1,6 @@
 """The synthetic world: part-labelled objects, a parametric hand, a PyBullet camera, HOI4D-layout clips.
 
-- :mod:`pipeline.sim.catalog`: the data tables in ``datasets/synthetic`` (categories, parts, HOI4D ids, palette).
+- :mod:`pipeline.sim.catalog`: the data tables in ``pipeline/sim/tables`` (categories, parts, HOI4D ids, palette).
 - :mod:`pipeline.sim.objects`: procedural objects; ``build_object(name, rng).spawn(client, pose)``.
 - :mod:`pipeline.sim.hand_model`: the 21-joint hand and its named grasp types (no simulator needed).
 - :mod:`pipeline.sim.hand_rig`: the hand as PyBullet capsules, for rendering and contact queries.

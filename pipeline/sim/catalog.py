@@ -1,6 +1,6 @@
-"""The synthetic world's data tables (``datasets/synthetic/*.csv``): categories, parts, HOI4D ids, palette.
+"""The synthetic world's data tables (``pipeline/sim/tables/*.csv``): categories, parts, HOI4D ids, palette.
 
-``categories()`` and ``parts(category)`` read the tables once. See ``datasets/synthetic/README.md`` for
+``categories()`` and ``parts(category)`` read the tables once. See ``pipeline/sim/tables/README.md`` for
 what each column means and where the HOI4D ids and palette indices come from.
 """
 
@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 
-TABLES_DIR = Path(__file__).resolve().parents[2] / "datasets" / "synthetic"
+TABLES_DIR = Path(__file__).resolve().parent / "tables"
 CATEGORIES_CSV = "categories.csv"
 PARTS_CSV = "parts.csv"
 
@@ -56,8 +56,8 @@ def _read(name: str) -> list[dict[str, str]]:
     path = TABLES_DIR / name
     if not path.is_file():
         raise FileNotFoundError(
-            f"synthetic-world table {path} is missing; pipeline.sim needs the repository's datasets/synthetic/ "
-            "folder (install the project editable: pip install -e .)"
+            f"synthetic-world table {path} is missing: the installed package lacks its data files "
+            "(reinstall membank; the tables ship as package data of pipeline.sim.tables)"
         )
     with path.open(newline="") as f:
         return list(csv.DictReader(f))

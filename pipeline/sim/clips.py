@@ -4,12 +4,12 @@ Rendered in PyBullet (fixed camera, Kinect2 intrinsics scaled to the frame size)
 HOI4D-layout writer (:func:`membank.ingest.hoi4d.writer.write_clip`) in the real folder scheme, so the
 HOI4D reader ingests them like downloaded clips. This module lives in ``pipeline`` rather than
 ``datasets/`` because it needs the runtime's objects and hand model and ``membank`` never imports
-``pipeline``; ``datasets/synthetic`` holds its data tables.
+``pipeline``; ``pipeline/sim/tables`` holds its data tables.
 
 Per clip (``OUT/<clip>`` = ``ZY2021080000k/Hk/C*/N**/S*/s**/T1``, k = 1…4 in turn):
 
 - RGB, depth (metres → uint16 mm on disk), the 2Dseg palette mask (object parts per
-  ``datasets/synthetic/parts.csv``, right hand 2, left hand per ``categories.csv``; the hand label
+  ``pipeline/sim/tables/parts.csv``, right hand 2, left hand per ``categories.csv``; the hand label
   covers the drawn forearm stub too, so a frame whose arm lies over the object is not "unoccluded"),
   one ``objpose`` entry per frame (the object's box centre, intrinsic-XYZ Euler rotation and dimensions, camera frame),
   identity camera poses in ``3Dseg/output.log`` (the camera is fixed), ``camera_params/<camera>/intrin.npy``.

@@ -13,7 +13,7 @@ base, link −1), so segmentation (body id, link index) names the part::
     obj.pose(); obj.set_pose(T)                                  # (4, 4) object frame ↔ world
     model.grasps                                                  # GraspTarget list: where a hand holds it
 
-Categories, their HOI4D ids, palette indices, densities and frictions come from ``datasets/synthetic``
+Categories, their HOI4D ids, palette indices, densities and frictions come from ``pipeline/sim/tables``
 (:mod:`pipeline.sim.catalog`); the geometry of each category is a builder function here with its
 parameter ranges in :data:`PARAMETER_RANGES` (metres). Masses are density × primitive volume; lateral
 friction is per part, with a little spinning friction so a two-finger grasp can hold a swinging object.
@@ -617,7 +617,7 @@ def build_object(name: str, rng: np.random.Generator | int | None = None, **para
     """Build one object of category ``name``.
 
     Args:
-        name: a category of ``datasets/synthetic/categories.csv``.
+        name: a category of ``pipeline/sim/tables/categories.csv``.
         rng: generator (or seed) for the parameters not given and for the colours; None = seed 0.
         **params: fixed parameter values (names as in :data:`PARAMETER_RANGES`).
     """

@@ -1,6 +1,6 @@
 """A contact sheet of the synthetic world: one grasp per category, as the clip renderer shows it.
 
-``contact_sheet(seed)`` renders, for every category of ``datasets/synthetic/categories.csv``, the contact
+``contact_sheet(seed)`` renders, for every category of ``pipeline/sim/tables/categories.csv``, the contact
 frame of a short clip (the hand holding the part it grasps) and lays them out in a labelled grid::
 
     sheet = contact_sheet(seed=0)            # (H, W, 3) uint8 RGB

@@ -38,7 +38,7 @@ def synth_hoi4d_command(
         None,
         "--category",
         "-c",
-        help="Categories to show, repeatable (default: every 'seen' category of datasets/synthetic/categories.csv).",
+        help="Categories to show, repeatable (default: every 'seen' category of pipeline/sim/tables/categories.csv).",
     ),
     workers: int = typer.Option(1, "--workers", "-j", min=1, help="Render in this many processes (same clips)."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show the progress bar."),

@@ -1,6 +1,6 @@
 """Grasp tasks of the episode suite: which part of which category to grasp, how a person would show it.
 
-A task (``datasets/synthetic/tasks.csv``) names a category and part of the synthetic world, the grasp type
+A task (``pipeline/sim/tables/tasks.csv``) names a category and part of the synthetic world, the grasp type
 the person shows with the grasp gesture (a named pose of the parametric hand), and the intended gripper
 orientation as two words:
 
@@ -22,7 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
-TASKS_CSV = Path(__file__).resolve().parents[2] / "datasets" / "synthetic" / "tasks.csv"
+from pipeline.sim.catalog import TABLES_DIR
+
+TASKS_CSV = TABLES_DIR / "tasks.csv"
 
 APPROACHES = ("down", "side")
 CLOSINGS = {"down": ("across", "along", "radial"), "side": ("horizontal", "vertical")}

@@ -87,9 +87,13 @@ def test_a_built_wheel_carries_the_tables(tmp_path):
     site = tmp_path / "site"
     zipfile.ZipFile(wheel).extractall(site)  # a pure-Python wheel installs by unpacking
     code = ("import membank.ingest.hoi4d.definitions as d; print(d.__file__); "
-            "print(len(d.categories()), d.category('C8').left_hand_index)")
+            "print(len(d.categories()), d.category('C8').left_hand_index); "
+            "import pipeline.sim.catalog as c, pipeline.sim.tasks as t; print(c.__file__); "
+            "print(len(c.categories()), len(t.load_tasks()))")
     run = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=60,
                          env={"PYTHONPATH": str(site), "PATH": "/usr/bin:/bin"})
     assert run.returncode == 0, run.stderr
-    where, counts = run.stdout.splitlines()
+    where, counts, sim_where, sim_counts = run.stdout.splitlines()
     assert where.startswith(str(site)) and counts == "20 6"
+    # the synthetic world's tables (categories, tasks) ship as pipeline.sim.tables package data
+    assert sim_where.startswith(str(site)) and sim_counts == "10 13"
