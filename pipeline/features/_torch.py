@@ -67,6 +67,29 @@ def unit_rows(x: np.ndarray) -> np.ndarray:
     return (x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-12)).astype(np.float32)
 
 
+def embed_crops(
+    backend, images: Sequence[np.ndarray], masks: Sequence[np.ndarray | None] | None, forward
+) -> np.ndarray:
+    """``(N, D)`` float32 unit embeddings of crops through a ViT image encoder (CLIP, DINOv2).
+
+    ``backend`` supplies the preprocessing (``mask_background``, ``shortest``, ``crop``, ``mean``, ``std``,
+    ``device``, ``dtype``, ``batch_size``); ``forward`` maps a ``(B, 3, crop, crop)`` tensor to ``(B, D)``.
+    """
+    import torch
+
+    masks = list(masks) if masks is not None and backend.mask_background else [None] * len(images)
+    prepared = [
+        resize_shortest_and_centre_crop(whiten_background(np.asarray(img), m), backend.shortest, backend.crop)
+        for img, m in zip(images, masks, strict=True)
+    ]
+    out = []
+    with torch.inference_mode():
+        for b in batches(len(prepared), backend.batch_size):
+            x = to_tensor(prepared[b], backend.mean, backend.std, backend.device, backend.dtype)
+            out.append(forward(x).float().cpu().numpy())
+    return unit_rows(np.concatenate(out)) if out else np.zeros((0, 0), np.float32)
+
+
 def read_json(path) -> dict:
     """A JSON file as a dict, or {} when it does not exist."""
     import json

@@ -18,15 +18,12 @@ from collections.abc import Sequence
 import numpy as np
 
 from pipeline.features._torch import (
-    batches,
+    embed_crops,
     load_pretrained,
     read_json,
-    resize_shortest_and_centre_crop,
     resize_to,
     resolve_device,
     to_tensor,
-    unit_rows,
-    whiten_background,
 )
 from pipeline.features.base import DenseFeatures, ImageView, check_weights_dir
 
@@ -76,20 +73,12 @@ class ClipBackend:
 
     def embed(self, images: Sequence[np.ndarray], masks: Sequence[np.ndarray | None] | None = None) -> np.ndarray:
         """``(N, D)`` float32 unit CLIP image embeddings."""
-        import torch
 
-        masks = list(masks) if masks is not None and self.mask_background else [None] * len(images)
-        prepared = [
-            resize_shortest_and_centre_crop(whiten_background(np.asarray(img), m), self.shortest, self.crop)
-            for img, m in zip(images, masks, strict=True)
-        ]
-        out = []
-        with torch.inference_mode():
-            for b in batches(len(prepared), self.batch_size):
-                x = to_tensor(prepared[b], self.mean, self.std, self.device, self.dtype)
-                o = self.model(pixel_values=x)
-                out.append((o.image_embeds if self.projected else o.pooler_output).float().cpu().numpy())
-        return unit_rows(np.concatenate(out)) if out else np.zeros((0, 0), np.float32)
+        def forward(x):
+            o = self.model(pixel_values=x)
+            return o.image_embeds if self.projected else o.pooler_output
+
+        return embed_crops(self, images, masks, forward)
 
     def dense(self, view: ImageView) -> DenseFeatures:
         """Patch tokens ``(C, g, g)`` of the image resized to the model's input size."""

@@ -16,15 +16,12 @@ import numpy as np
 from pipeline.features._torch import (
     IMAGENET_MEAN,
     IMAGENET_STD,
-    batches,
+    embed_crops,
     load_pretrained,
     read_json,
-    resize_shortest_and_centre_crop,
     resize_to,
     resolve_device,
     to_tensor,
-    unit_rows,
-    whiten_background,
 )
 from pipeline.features.base import DenseFeatures, ImageView, check_weights_dir
 
@@ -67,19 +64,7 @@ class Dinov2Backend:
 
     def embed(self, images: Sequence[np.ndarray], masks: Sequence[np.ndarray | None] | None = None) -> np.ndarray:
         """``(N, D)`` float32 unit CLS embeddings."""
-        import torch
-
-        masks = list(masks) if masks is not None and self.mask_background else [None] * len(images)
-        prepared = [
-            resize_shortest_and_centre_crop(whiten_background(np.asarray(img), m), self.shortest, self.crop)
-            for img, m in zip(images, masks, strict=True)
-        ]
-        out = []
-        with torch.inference_mode():
-            for b in batches(len(prepared), self.batch_size):
-                x = to_tensor(prepared[b], self.mean, self.std, self.device, self.dtype)
-                out.append(self.model(pixel_values=x).pooler_output.float().cpu().numpy())
-        return unit_rows(np.concatenate(out)) if out else np.zeros((0, 0), np.float32)
+        return embed_crops(self, images, masks, lambda x: self.model(pixel_values=x).pooler_output)
 
     def dense(self, view: ImageView) -> DenseFeatures:
         """Patch tokens ``(C, g, g)``, g = dense_size / patch size."""
