@@ -11,7 +11,11 @@ Grasp → Pickup → carry …, see :func:`membank.ingest.hoi4d.actions.interact
    bucket body and its handle, form one object).
 2. **Contact points** (about ``num_contact_points``, like Robo-ABC's items): the fingertips (``kps2D``)
    within a finger radius of the object, then farthest-point samples of the hand–object
-   overlap, seeded by those fingertips.
+   overlap, seeded by those fingertips. Only object pixels that touch the hand in 3-D count
+   (:func:`touching_pixels`: back-projected within ``contact_distance`` of the bones of the lifted
+   skeleton, step 6), so a part seen next to the fingers but centimetres behind them (the mug body
+   behind its handle; HOI4D often labels the whole object with one index) is not taken; without depth
+   there, the 2-D rule alone.
 3. **Unoccluded source frame** ``t_0``: the latest frame before ``t_c`` (at most ``max_lookback`` back)
    where no hand pixel (either hand) lies inside the object's box (plus a small margin).
 4. **Carry the points** from ``t_c`` to ``t_0``: lift each with the *object's* depth around it (the pixel
@@ -40,7 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from membank import hand, schema
-from membank.camera import Intrinsics
+from membank.camera import Intrinsics, valid_depth_mask
 from membank.ingest.hoi4d import actions, definitions
 from membank.ingest.hoi4d.clip import Hoi4dClip
 from membank.ingest.hoi4d.pickles import HandPickle, HandPoseError, UnsafePickleError
@@ -48,6 +52,8 @@ from membank.ingest.lifting import LiftOptions, lift_keypoints
 
 # Finger radius as a fraction of the wrist–index-MCP distance (≈ 9 mm / 90 mm, generous).
 FINGER_RADIUS_FRACTION = 0.15
+# Spacing of the points sampled along each bone of the lifted skeleton, metres.
+BONE_SAMPLE_STEP = 0.004
 
 
 @dataclass(frozen=True)
@@ -56,6 +62,10 @@ class MiningOptions:
 
     dilation: int = 5  # px, square kernel for the touch test
     num_contact_points: int = 5
+    # m: an object pixel touches the hand when its depth point is this close to the lifted skeleton's bone
+    # lines. The skin is a finger's radius (7-12 mm) from the bone line; the rest allows for lifting error.
+    # A part seen beside the fingers but behind them (mug body behind the handle) is 2-3 cm away.
+    contact_distance: float = 0.015
     hand_box_pad: float = 0.4  # hand pixels kept inside the kps2D box padded by this fraction
     occlusion_margin: int = 2  # px around the object box that must be hand-free in the source frame
     max_lookback: int | None = 90  # frames searched back from t_c for the source frame (None = to frame 0)
@@ -213,12 +223,14 @@ def _mine_window(clip, side, category, window, contact: _Contact, K, opt, source
     with stage("decode"):
         depth_c = clip.depth([t_c])[t_c]
         _check_size(depth_c, K, clip, "depth", t_c)
-    with stage("contact"):
-        uv_c = contact_points(contact.hand_mask, contact.component, contact.hand.kps2d, opt)
-        points_c = _lift_on_object(uv_c, depth_c, contact.component, K)
     with stage("lift"):
         kp3d, kp_source = keypoints_3d(contact.hand, side, depth_c, contact.hand_mask, K, opt)
         gesture = hand.canonicalize(kp3d, side)
+    with stage("contact"):
+        touched = touching_pixels(contact.hand_mask, contact.component, contact.hand.kps2d, depth_c, K, kp3d, opt)
+        target = touched if touched.any() else contact.component
+        uv_c = contact_points(contact.hand_mask, contact.component, contact.hand.kps2d, opt, target)
+        points_c = _lift_on_object(uv_c, depth_c, target, K)
     with stage("source-frame"):
         found = _find_source_frame(clip, contact, points_c, K, opt)
     if found is None:
@@ -281,8 +293,56 @@ def _check_size(image: np.ndarray, K: Intrinsics, clip: Hoi4dClip, what: str, fr
                          f"2Dseg masks are {K.width}x{K.height}")
 
 
-def contact_points(hand_mask: np.ndarray, component: np.ndarray, kps2d: np.ndarray, opt: MiningOptions) -> np.ndarray:
-    """``(k, 2)`` contact pixels (u, v) on the object ``component`` at the contact frame (k ≤ num_contact_points)."""
+def _reach_px(kps2d: np.ndarray, opt: MiningOptions) -> float:
+    """Pixels from a fingertip keypoint (the finger's centre) within which the object touches it."""
+    palm_px = float(np.linalg.norm(kps2d[hand.INDEX_MCP] - kps2d[hand.WRIST]))
+    return opt.dilation // 2 + FINGER_RADIUS_FRACTION * palm_px
+
+
+def _bone_points(joints: np.ndarray) -> np.ndarray:
+    """``(n, 3)`` points every :data:`BONE_SAMPLE_STEP` along the bones of ``joints`` ``(21, 3)``, metres."""
+    out = []
+    for a, b in hand.BONES:
+        n = max(int(np.ceil(np.linalg.norm(joints[b] - joints[a]) / BONE_SAMPLE_STEP)), 1) + 1
+        out.append(joints[a] + np.linspace(0.0, 1.0, n)[:, None] * (joints[b] - joints[a]))
+    return np.concatenate(out)
+
+
+def touching_pixels(hand_mask: np.ndarray, component: np.ndarray, kps2d: np.ndarray, depth: np.ndarray,
+                    K: Intrinsics, joints: np.ndarray, opt: MiningOptions) -> np.ndarray:
+    """``(H, W)`` bool: pixels of the object ``component`` near the hand in the image whose depth point (camera
+    frame, metres) lies within ``opt.contact_distance`` of the bones of ``joints`` ``(21, 3)`` (camera frame,
+    metres). All false where depth is missing.
+
+    The skeleton, not the hand's depth surface: the camera sees the skin facing it, and a part seen beside
+    the fingers (the mug body through the handle's loop) lies as close to that skin as the grasped part does
+    (synthetic clips: 3-8 mm at the 5th percentile for both), while its distance to the bone line is about
+    twice the grasped part's (mug handle grasps: 5-11 mm median on the handle, 26-28 mm on the body)."""
+    import cv2
+    from scipy.spatial import cKDTree
+
+    out = np.zeros_like(component)
+    valid = valid_depth_mask(depth)
+    side = 2 * int(np.ceil(_reach_px(kps2d, opt))) + 1
+    near = cv2.dilate(hand_mask.view(np.uint8), np.ones((side, side), np.uint8)).astype(bool)
+    cv_, cu = np.nonzero(component & near & valid)
+    if cu.size == 0:
+        return out
+    points = K.deproject(np.stack([cu, cv_], axis=1), depth[cv_, cu])
+    d, _ = cKDTree(_bone_points(joints)).query(points, distance_upper_bound=opt.contact_distance)
+    keep = np.isfinite(d)
+    out[cv_[keep], cu[keep]] = True
+    return out
+
+
+def contact_points(hand_mask: np.ndarray, component: np.ndarray, kps2d: np.ndarray, opt: MiningOptions,
+                   touched: np.ndarray | None = None) -> np.ndarray:
+    """``(k, 2)`` contact pixels (u, v) on the object ``component`` at the contact frame (k ≤ num_contact_points).
+
+    ``touched`` (default ``component``): the object pixels that touch the hand in 3-D (:func:`touching_pixels`),
+    from which the overlap samples are drawn. Fingertips keep the 2-D rule: a fingertip over a face seen
+    edge-on touches the side face the camera does not see, which can be farther from the bone line than
+    the front face's depth points allow."""
     import cv2
 
     kernel = np.ones((opt.dilation, opt.dilation), np.uint8)
@@ -290,8 +350,7 @@ def contact_points(hand_mask: np.ndarray, component: np.ndarray, kps2d: np.ndarr
     obj_px = _mask_pixels(component)
     # A fingertip keypoint is the finger's centre: it touches when the object is within a finger radius.
     # It is kept where it is (usually over the object it hides); the source frame snaps it onto the object.
-    palm_px = float(np.linalg.norm(kps2d[hand.INDEX_MCP] - kps2d[hand.WRIST]))
-    reach = opt.dilation // 2 + FINGER_RADIUS_FRACTION * palm_px
+    reach = _reach_px(kps2d, opt)
     picked: list[np.ndarray] = []
     for j in hand.FINGERTIPS:
         u, v = kps2d[j]
@@ -300,7 +359,7 @@ def contact_points(hand_mask: np.ndarray, component: np.ndarray, kps2d: np.ndarr
             p = np.array([u, v], float)
             if all(np.hypot(*(p - q)) > 2.0 for q in picked):
                 picked.append(p)
-    overlap = cv2.dilate(hand_mask.view(np.uint8), kernel).astype(bool) & component
+    overlap = cv2.dilate(hand_mask.view(np.uint8), kernel).astype(bool) & (component if touched is None else touched)
     vs, us = np.nonzero(overlap)
     pool = np.stack([us, vs], axis=1).astype(float)
     if pool.size == 0 and not picked:
