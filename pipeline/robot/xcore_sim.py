@@ -154,7 +154,7 @@ class MoveLCommand:
 
 
 class MoveJCommand(MoveLCommand):
-    pass
+    """The SDK's joint-interpolated move to a Cartesian target: same fields as MoveLCommand."""
 
 
 class RobotInfo:
