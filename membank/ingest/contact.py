@@ -9,24 +9,32 @@ Grasp → Pickup → carry …, see :func:`membank.ingest.hoi4d.actions.interact
    stray hand-coloured pixels; object = every object-part index of the category). The contacted object
    is the connected component of object pixels that the hand overlaps most (parts that touch, like a
    bucket body and its handle, form one object).
-2. **Contact points** (about ``num_contact_points``, like Robo-ABC's items): the fingertips (``kps2D``)
-   within a finger radius of the object, then farthest-point samples of the hand–object
-   overlap, seeded by those fingertips. Only object pixels that touch the hand in 3-D count
-   (:func:`touching_pixels`: back-projected within ``contact_distance`` of the bones of the lifted
-   skeleton, step 6), so a part seen next to the fingers but centimetres behind them (the mug body
-   behind its handle; HOI4D often labels the whole object with one index) is not taken; without depth
-   there, the 2-D rule alone.
-3. **Unoccluded source frame** ``t_0``: the latest frame before ``t_c`` (at most ``max_lookback`` back)
-   where no hand pixel (either hand) lies inside the object's box (plus a small margin).
-4. **Carry the points** from ``t_c`` to ``t_0``: lift each with the *object's* depth around it (the pixel
-   itself is usually the hand, a finger's thickness in front), move it with the per-frame object pose
-   when the category is rigid and both frames have exactly one ``objpose`` entry (the object may have
-   moved), else with the ``output.log`` camera poses (static object, moving camera), project with K, and
-   snap onto the object mask of ``t_0``.
-5. **Crop** ``t_0`` square around the object (side = ``crop_scale`` × the box's longer side, at least
+2. **Contact part**: the palette index most common among the object pixels that touch the hand in 3-D
+   (:func:`touching_pixels`: back-projected within ``contact_distance`` of the bones of the lifted skeleton,
+   step 7), else among those beside it in the image (:func:`contacted_part`). Where the palette tells
+   parts apart (HOI4D's articulated objects: a stapler's lid and base, a bucket's handle), everything
+   below keeps to that part; HOI4D gives most rigid objects one index for the whole object.
+3. **Provisional contact points** at ``t_c`` (about ``num_contact_points``, like Robo-ABC's items): the
+   fingertips (``kps2D``) within a finger radius of the part, then farthest-point samples of the hand–part
+   overlap where it touches in 3-D (a part seen beside the fingers but centimetres behind them, the mug
+   body behind its handle, is not taken; without depth there, the 2-D rule alone). They find the object
+   in the source frame, and are the answer when step 5 finds no touched surface.
+4. **Unoccluded source frame** ``t_0``: the latest frame before ``t_c`` (at most ``max_lookback`` back)
+   where no hand pixel (either hand) lies inside the object's box (plus a small margin). Points (lifted
+   with the *object's* depth around them: the pixel itself is usually the hand, a finger's thickness in
+   front) and the skeleton are carried from ``t_c`` to ``t_0`` with the per-frame object pose when the
+   category is rigid and both frames have exactly one ``objpose`` entry (the object may have moved), else
+   with the ``output.log`` camera poses (static object, moving camera).
+5. **Contact points on the unoccluded surface** (:func:`touching_surface`, :func:`surface_contact_points`):
+   ``t_0`` shows the faces the fingers hid at ``t_c``. The object's pixels there within
+   ``contact_distance`` of the carried skeleton's bones are the touched surface and their majority
+   palette index the part; the points are seeded where the two fingertips nearest the surface touch it and
+   grown from those seeds, closest first, ``contact_spacing`` apart. Every point is then snapped onto the
+   part's mask at ``t_0`` (the object's, where the palette has one index).
+6. **Crop** ``t_0`` square around the object (side = ``crop_scale`` × the box's longer side, at least
    ``min_crop_fraction`` of the frame height; may pass the border: zero padding), resized to
    ``crop_size``; contact points are expressed in the stored crop's pixels.
-6. **Keypoints** at ``t_c``: ``keypoints_2d`` = the pickle's ``kps2D``; ``keypoints_3d`` from
+7. **Keypoints** at ``t_c``: ``keypoints_2d`` = the pickle's ``kps2D``; ``keypoints_3d`` from
    :func:`lift_keypoints` (or MANO forward kinematics with ``mano_dir``); ``gesture`` =
    :func:`membank.hand.canonicalize`.
 
@@ -66,6 +74,7 @@ class MiningOptions:
     # lines. The skin is a finger's radius (7-12 mm) from the bone line; the rest allows for lifting error.
     # A part seen beside the fingers but behind them (mug body behind the handle) is 2-3 cm away.
     contact_distance: float = 0.015
+    contact_spacing: float = 0.01  # m between contact points mined on the unoccluded surface (a fingertip's patch)
     hand_box_pad: float = 0.4  # hand pixels kept inside the kps2D box padded by this fraction
     occlusion_margin: int = 2  # px around the object box that must be hand-free in the source frame
     max_lookback: int | None = 90  # frames searched back from t_c for the source frame (None = to frame 0)
@@ -160,7 +169,7 @@ class _Contact:
     hand: HandPickle
     hand_mask: np.ndarray  # (H, W) bool
     component: np.ndarray  # (H, W) bool, the contacted object
-    part_index: int
+    labels: np.ndarray  # (H, W) uint8, the frame's palette indices
 
 
 def _find_contact(clip, side, hand_index, category, window, pickle_frames, opt, warnings) -> _Contact | None:
@@ -195,10 +204,20 @@ def _find_contact(clip, side, hand_index, category, window, pickle_frames, opt, 
         component = labels == comp_label
         if component.sum() < opt.min_component_pixels:
             continue
-        parts = idx[hand_d & component]
-        part = int(np.bincount(parts).argmax()) if parts.size else int(np.bincount(idx[component]).argmax())
-        return _Contact(t, hp, hand_mask, component, part)
+        return _Contact(t, hp, hand_mask, component, idx)
     return None
+
+
+def contacted_part(labels: np.ndarray, touched: np.ndarray, near: np.ndarray, component: np.ndarray) -> int:
+    """The palette index of the part the hand grasps: the most common index among the object pixels that touch
+    the hand in 3-D (``touched``), else among those beside it in the image (``near``), else in the whole
+    ``component``. The 2-D overlap alone picks the part the fingers lie over, which for a hand holding a
+    stapler's base from the side is often the lid."""
+    for where in (touched, near & component, component):
+        found = labels[where]
+        if found.size:
+            return int(np.bincount(found).argmax())
+    raise ValueError("the contacted object has no pixels")
 
 
 def hand_mask_of(idx: np.ndarray, hand_index: int, kps2d: np.ndarray, pad: float) -> np.ndarray:
@@ -228,20 +247,37 @@ def _mine_window(clip, side, category, window, contact: _Contact, K, opt, source
         gesture = hand.canonicalize(kp3d, side)
     with stage("contact"):
         touched = touching_pixels(contact.hand_mask, contact.component, contact.hand.kps2d, depth_c, K, kp3d, opt)
-        target = touched if touched.any() else contact.component
-        uv_c = contact_points(contact.hand_mask, contact.component, contact.hand.kps2d, opt, target)
+        kernel = np.ones((opt.dilation, opt.dilation), np.uint8)
+        beside = cv2.dilate(contact.hand_mask.view(np.uint8), kernel).astype(bool)
+        part_index = contacted_part(contact.labels, touched, beside, contact.component)
+        # Where the palette tells parts apart (HOI4D's articulated objects), mine the grasped part alone.
+        part = contact.component & (contact.labels == part_index)
+        touched &= part
+        target = touched if touched.any() else part
+        uv_c = contact_points(contact.hand_mask, part, contact.hand.kps2d, opt, target)
         points_c = _lift_on_object(uv_c, depth_c, target, K)
     with stage("source-frame"):
         found = _find_source_frame(clip, contact, points_c, K, opt)
     if found is None:
         warnings.append(f"clip {clip.id}: no unoccluded frame before contact frame {t_c} ({side} hand)")
         return None
-    t_0, uv_0, comp_0 = found
+    t_0, uv_0, comp_0, labels_0 = found
     with stage("decode"):
         rgb = clip.rgb([t_0])[t_0]
         _check_size(rgb, K, clip, "RGB", t_0)
+        depth_0 = clip.depth([t_0])[t_0]
+        _check_size(depth_0, K, clip, "depth", t_0)
+    with stage("contact"):
+        joints_0 = _carry(kp3d, clip, t_c, t_0)
+        surface = touching_surface(comp_0, depth_0, K, joints_0, opt)
+        if surface.any():
+            # The unoccluded object shows the faces the fingers hid at t_c: mine them there.
+            part_index = int(np.bincount(labels_0[surface]).argmax())
+            surface &= labels_0 == part_index
+            uv_0 = surface_contact_points(surface, depth_0, K, joints_0, opt)
     with stage("crop"):
-        uv_0 = snap_to_mask(uv_0, comp_0)
+        part_0 = comp_0 & (labels_0 == part_index)
+        uv_0 = snap_to_mask(uv_0, part_0 if part_0.any() else comp_0)
         box = square_crop_box(_mask_box(comp_0), K.height, opt)
         crop = crop_with_padding(rgb, box)
         mask_crop = crop_with_padding(comp_0.astype(np.uint8) * 255, box)
@@ -278,8 +314,8 @@ def _mine_window(clip, side, category, window, contact: _Contact, K, opt, source
         "frame_width": K.width,
         "frame_height": K.height,
         "camera": cid.camera,
-        "part": category.part_label(contact.part_index),
-        "part_index": contact.part_index,
+        "part": category.part_label(part_index),
+        "part_index": part_index,
         "keypoints_3d_source": kp_source,
         "window_start": window.start,
         "window_end": window.end,
@@ -319,20 +355,10 @@ def touching_pixels(hand_mask: np.ndarray, component: np.ndarray, kps2d: np.ndar
     (synthetic clips: 3-8 mm at the 5th percentile for both), while its distance to the bone line is about
     twice the grasped part's (mug handle grasps: 5-11 mm median on the handle, 26-28 mm on the body)."""
     import cv2
-    from scipy.spatial import cKDTree
 
-    out = np.zeros_like(component)
-    valid = valid_depth_mask(depth)
     side = 2 * int(np.ceil(_reach_px(kps2d, opt))) + 1
     near = cv2.dilate(hand_mask.view(np.uint8), np.ones((side, side), np.uint8)).astype(bool)
-    cv_, cu = np.nonzero(component & near & valid)
-    if cu.size == 0:
-        return out
-    points = K.deproject(np.stack([cu, cv_], axis=1), depth[cv_, cu])
-    d, _ = cKDTree(_bone_points(joints)).query(points, distance_upper_bound=opt.contact_distance)
-    keep = np.isfinite(d)
-    out[cv_[keep], cu[keep]] = True
-    return out
+    return touching_surface(component & near, depth, K, joints, opt)
 
 
 def contact_points(hand_mask: np.ndarray, component: np.ndarray, kps2d: np.ndarray, opt: MiningOptions,
@@ -438,18 +464,69 @@ def _lift_on_object(uv: np.ndarray, depth: np.ndarray, component: np.ndarray, K:
     return K.deproject(uv, z)
 
 
-def _carry(points_c: np.ndarray, clip: Hoi4dClip, t_c: int, t: int, K: Intrinsics) -> np.ndarray:
-    """Pixels in frame ``t`` of camera-frame points of frame ``t_c``."""
+def _carry(points_c: np.ndarray, clip: Hoi4dClip, t_c: int, t: int) -> np.ndarray:
+    """``(n, 3)`` camera-frame points of frame ``t`` (metres) where the object-fixed points ``points_c``
+    ``(n, 3)`` (camera frame of ``t_c``) are: moved with the object's pose when it is rigid and posed in
+    both frames, else with the camera's."""
     if clip.category.articulated is False:
         pc, p0 = clip.objpose(t_c), clip.objpose(t)
         if pc is not None and p0 is not None and len(pc) == 1 and len(p0) == 1:
             local = (points_c - pc[0].t) @ pc[0].R
-            return K.project(local @ p0[0].R.T + p0[0].t)
+            return local @ p0[0].R.T + p0[0].t
     cams = clip.camera_poses()
     if cams is None:
-        return K.project(points_c)
+        return points_c
     rel = np.linalg.inv(cams[t]) @ cams[t_c]
-    return K.project(points_c @ rel[:3, :3].T + rel[:3, 3])
+    return points_c @ rel[:3, :3].T + rel[:3, 3]
+
+
+def touching_surface(component: np.ndarray, depth: np.ndarray, K: Intrinsics, joints: np.ndarray,
+                     opt: MiningOptions) -> np.ndarray:
+    """``(H, W)`` bool: pixels of ``component`` whose depth point (camera frame, metres) lies within
+    ``opt.contact_distance`` of the bones of ``joints`` ``(21, 3)`` (same frame). All false where depth is
+    missing or nothing is that close. At the source frame: the unoccluded object and the grasping hand
+    carried there from the contact frame."""
+    from scipy.spatial import cKDTree
+
+    out = np.zeros_like(component)
+    vs, us = np.nonzero(component & valid_depth_mask(depth))
+    if us.size == 0:
+        return out
+    points = K.deproject(np.stack([us, vs], axis=1), depth[vs, us])
+    d, _ = cKDTree(_bone_points(joints)).query(points, distance_upper_bound=opt.contact_distance)
+    keep = np.isfinite(d)
+    out[vs[keep], us[keep]] = True
+    return out
+
+
+def surface_contact_points(surface: np.ndarray, depth: np.ndarray, K: Intrinsics, joints: np.ndarray,
+                           opt: MiningOptions) -> np.ndarray:
+    """``(k, 2)`` contact pixels (u, v) on ``surface`` (:func:`touching_surface`), k ≤ num_contact_points.
+
+    Seeds: for the two fingertips of ``joints`` ``(21, 3)`` nearest the surface, if within
+    ``opt.contact_distance``, the surface pixel nearest each in 3-D. Then the surface pixels nearest the
+    seeds in 3-D (nearest the bones when no fingertip touches, as in a hook grasp), closest first, each at
+    least ``opt.contact_spacing`` from those taken. The grasp is where the fingertips are: the fingers
+    curled out of a pinch's way brush the part below (a bottle's shoulder under a pinched cap, a kettle's
+    body around its lid), and a hidden finger's lifted joints can be centimetres off; HOI4D's palette rarely
+    tells such parts apart. Growing from the seeds, not farthest-point sampling the band, for the same
+    reason: the edge of the band is where the brushed part begins."""
+    from scipy.spatial import cKDTree
+
+    vs, us = np.nonzero(surface)
+    pool = np.stack([us, vs], axis=1).astype(float)
+    points = K.deproject(pool, depth[vs, us])
+    d_tip, i_tip = cKDTree(points).query(joints[list(hand.FINGERTIPS)], distance_upper_bound=opt.contact_distance)
+    seeds = [int(i_tip[k]) for k in np.argsort(d_tip, kind="stable")[:2] if np.isfinite(d_tip[k])]
+    grow_from = points[seeds] if seeds else _bone_points(joints)
+    order = seeds + np.argsort(cKDTree(grow_from).query(points)[0], kind="stable").tolist()
+    picked: list[int] = []
+    for i in order:
+        if len(picked) == opt.num_contact_points:
+            break
+        if all(np.linalg.norm(points[i] - points[j]) >= opt.contact_spacing for j in picked):
+            picked.append(i)
+    return pool[picked].reshape(-1, 2)
 
 
 def _find_source_frame(clip: Hoi4dClip, contact: _Contact, points_c, K, opt):
@@ -463,7 +540,7 @@ def _find_source_frame(clip: Hoi4dClip, contact: _Contact, points_c, K, opt):
         if t not in clip.mask_files:
             continue
         idx = clip.mask(t)
-        uv = _carry(points_c, clip, contact.frame, t, K)
+        uv = K.project(_carry(points_c, clip, contact.frame, t))
         obj = np.isin(idx, obj_indices)
         n, labels, stats, _ = cv2.connectedComponentsWithStats(obj.view(np.uint8), connectivity=8)
         best, best_key = None, None
@@ -485,7 +562,7 @@ def _find_source_frame(clip: Hoi4dClip, contact: _Contact, points_c, K, opt):
         xs = slice(max(x - m, 0), x + w + m)
         if np.isin(idx[ys, xs], hand_indices).any():
             continue
-        return t, uv, labels == best
+        return t, uv, labels == best, idx
     return None
 
 

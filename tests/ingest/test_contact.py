@@ -21,6 +21,10 @@ def _to_source_px(row):
     return (row["contact_points"] + 0.5) / s - 0.5 + box[:2]
 
 
+# m: mined points lie within this of a fixture contact (the contact spacing plus a finger's radius).
+_NEAR = 0.015
+
+
 def _check_known_contact(c: drawn.DrawnClip, row, root):
     t_c, t_0 = row["contact_frame"], row["source_frame"]
     assert t_c == c.contact_frame
@@ -33,8 +37,9 @@ def _check_known_contact(c: drawn.DrawnClip, row, root):
     truth = c.contact_pixels(t_0)
     d = np.linalg.norm(src[:, None] - truth[None], axis=-1)
     assert len(src) == 5
-    assert d.min(axis=1).max() < 3.0  # every mined point is near a fixture contact
-    assert d.min(axis=0).max() < 3.0  # every fixture contact was found
+    # every point lies near a fixture contact, and two of them (the seeds: the tips nearest the surface) on one
+    assert (d.min(axis=0) < 1.0).sum() >= 2
+    assert d.min(axis=1).max() < _NEAR * c.intrinsics.fx / drawn.OBJECT_DEPTH
     # the stored mask is the object, crop-sized; the stored crop shows the unoccluded object
     m = schema.decode_mask(row["object_mask"])
     assert m.shape == (row["image_height"], row["image_width"])
@@ -134,7 +139,8 @@ def test_moved_rigid_object_is_followed_through_objpose(tmp_path):
         src = _to_source_px(rows[0])
         truth = c.contact_pixels(rows[0]["source_frame"])
         errors[name] = np.linalg.norm(src[:, None] - truth[None], axis=-1).min(axis=1).max()
-    assert errors["with"] < 3.0 < errors["without"]
+    near = _NEAR * c.intrinsics.fx / drawn.OBJECT_DEPTH
+    assert errors["with"] < near < errors["without"], errors
 
 
 def test_a_window_that_cannot_be_mined_is_a_warning_not_a_failure(tmp_path):
@@ -160,5 +166,69 @@ def test_both_hands_of_one_clip_give_one_triplet_each(tmp_path):
         assert np.array_equal(row["keypoints_2d"], c.hands[side][row["contact_frame"]]["kps2D"])
         src = _to_source_px(row)
         truth = c.contact_pixels(row["source_frame"], side)
-        assert np.linalg.norm(src[:, None] - truth[None], axis=-1).min(axis=1).max() < 3.0, side
+        near = _NEAR * c.intrinsics.fx / drawn.OBJECT_DEPTH
+        assert np.linalg.norm(src[:, None] - truth[None], axis=-1).min(axis=1).max() < near, side
         assert np.allclose(row["gesture"], hand.canonicalize(row["keypoints_3d"], side), atol=1e-6)
+
+
+def _plane_and_pinch():
+    """A flat object 0.5 m away filling a 200×200 view (v < 100: the cap, v ≥ 100: the body, one palette index)
+    and a pinch: thumb and index tips 8 mm in front of the cap, the other fingers curled with their middle
+    phalanges 3 mm from the body (brushing it) and their tips 4 cm off it."""
+    from membank.camera import Intrinsics
+
+    K = Intrinsics(500.0, 500.0, 99.5, 99.5, 200, 200)
+    depth = np.full((200, 200), 0.5, np.float32)
+    j = np.zeros((21, 3))
+    j[hand.WRIST] = (0.0, 0.0, 0.40)
+    for k, (name, chain) in enumerate(hand.FINGERS.items()):
+        x = -0.02 + 0.01 * k
+        if name in ("thumb", "index"):
+            j[list(chain)] = [(x, 0.0, 0.45), (x, -0.01, 0.48), (x, -0.02, 0.488), (x, -0.03, 0.492)]
+        else:
+            j[list(chain)] = [(x, 0.0, 0.45), (x, 0.03, 0.497), (x, 0.05, 0.497), (x, 0.06, 0.46)]
+    return K, depth, j
+
+
+def test_surface_contacts_follow_the_touching_fingertips_not_the_brushing_fingers():
+    K, depth, joints = _plane_and_pinch()
+    opt = MiningOptions()
+    surface = contact.touching_surface(np.ones((200, 200), bool), depth, K, joints, opt)
+    vs, _ = np.nonzero(surface)
+    assert (vs < 100).any() and (vs >= 100).any()  # both regions lie within the contact distance
+    uv = contact.surface_contact_points(surface, depth, K, joints, opt)
+    assert len(uv) == opt.num_contact_points
+    assert (uv[:, 1] < 100).all()  # all on the cap, where the thumb and index tips are
+    # the rule matters: the surface nearest the skeleton as a whole is the body under the curled fingers
+    points = K.deproject(np.argwhere(surface)[:, ::-1].astype(float), 0.5)
+    from scipy.spatial import cKDTree
+
+    nearest = np.argmin(cKDTree(contact._bone_points(joints)).query(points)[0])
+    assert np.argwhere(surface)[nearest, 0] >= 100
+    xyz = K.deproject(uv, 0.5)
+    gaps = np.linalg.norm(xyz[:, None] - xyz[None], axis=-1)[np.triu_indices(len(uv), 1)]
+    assert gaps.min() >= opt.contact_spacing - 1e-9
+
+
+def test_surface_contacts_without_a_touching_tip_use_the_whole_hand():
+    K, depth, joints = _plane_and_pinch()
+    joints[[hand.THUMB_TIP, hand.INDEX_TIP], 2] = 0.45  # no tip within the contact distance: a hook
+    opt = MiningOptions()
+    surface = contact.touching_surface(np.ones((200, 200), bool), depth, K, joints, opt)
+    uv = contact.surface_contact_points(surface, depth, K, joints, opt)
+    assert len(uv) == opt.num_contact_points and (uv[:, 1] >= 100).any()
+    assert not contact.touching_surface(np.ones((200, 200), bool), np.zeros_like(depth), K, joints, opt).any()
+
+
+def test_contacted_part_prefers_pixels_touching_in_3d():
+    labels = np.ones((10, 10), np.uint8)
+    labels[:, 5:] = 4  # a lid (4) beside the base (1)
+    component = np.ones((10, 10), bool)
+    beside = np.zeros((10, 10), bool)
+    beside[:, 3:] = True  # in the image the hand lies mostly over the lid
+    touched = np.zeros((10, 10), bool)
+    touched[:, 3:6] = True  # in 3-D it touches mostly the base
+    assert contact.contacted_part(labels, touched, beside, component) == 1
+    assert contact.contacted_part(labels, np.zeros_like(touched), beside, component) == 4
+    with np.testing.assert_raises(ValueError):
+        contact.contacted_part(labels, touched & False, beside & False, component & False)

@@ -156,7 +156,8 @@ def test_only_needed_frames_are_decoded(tmp_path, monkeypatch):
     monkeypatch.setattr(video, "read_video_frames", spy)
     clip = _open(tmp_path)
     assert len(mine_clip(clip, OPTS).rows) == 1
-    assert sorted(asked) == [("depth", [12]), ("rgb", [11])]
+    # depth at the contact frame (lifting) and at the source frame (the unoccluded surface), RGB at the source
+    assert sorted(asked) == [("depth", [11]), ("depth", [12]), ("rgb", [11])]
     assert len(clip._masks) < 30
 
 

@@ -73,7 +73,7 @@ def test_synth_then_ingest_mines_contacts_on_the_grasped_part(synth_set, tmp_pat
         "select clip, crop_box, contact_points, image_width, image_height, contact_frame from triplets"
     ).fetchall()
     assert {r[0] for r in rows} == set(report.written)  # at least one triplet per clip
-    errors, on_part, on_object = [], [], []
+    errors, on_part = [], []
     for clip, box, pts, w, h, contact_frame in rows:
         truth = read_truth(root, clip)
         assert contact_frame == truth["contact_frame"]
@@ -87,10 +87,8 @@ def test_synth_then_ingest_mines_contacts_on_the_grasped_part(synth_set, tmp_pat
         for u, v in np.rint(full).astype(int):
             window = labels[max(v - 1, 0) : v + 2, max(u - 1, 0) : u + 2]
             on_part.append(bool((window == want).any()))
-            on_object.append(bool((window > 0).any()))
     assert np.median(errors) < 10.0
-    assert all(on_object)
-    assert np.mean(on_part) >= 0.7
+    assert all(on_part)  # the grasped part's own mask, though HOI4D's palette gives most parts one index
 
 
 def test_resume_and_failures_are_recorded(tmp_path, monkeypatch):
