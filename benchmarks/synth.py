@@ -4,7 +4,7 @@ The clip renderer draws the static room (table, wall) once per clip and z-merges
 the moving hand and object (:func:`pipeline.sim.render.composite`); the baseline renders the whole scene
 every frame, as a plain PyBullet loop would. Both give the same pictures (the script checks a clip).
 Then the set is ingested with `membank ingest hoi4d`'s job runner and the mined contact points are scored
-against the ground-truth sidecar (full-frame pixels, nearest true contact on the grasped part).
+against the ground-truth sidecar as in benchmarks/contact_mining.py (which compares miners over seeds).
 
 Wall time depends on how busy the machine is; CPU time (this process) less so. Both are printed.
 
@@ -32,25 +32,20 @@ def _timed(fn):
 
 
 def _score(root: Path, bank_dir: Path) -> tuple[int, float, float, float]:
+    from contact_mining import full_frame_points, score_points
+
     from membank.bank import Bank
 
-    rows = (
-        Bank.open(bank_dir)
-        .connect()
-        .execute("select clip, crop_box, contact_points, image_width, image_height from triplets")
-        .fetchall()
-    )
+    table = Bank.open(bank_dir).connect().execute(
+        "select clip, crop_box, contact_points, image_width from triplets"
+    ).fetchall()
     errors, on_part = [], []
-    for clip, (x0, y0, x1, y1), pts, w, h in rows:
-        truth = read_truth(root, clip)
-        pts = np.asarray(pts)
-        full = np.stack([x0 + (pts[:, 0] + 0.5) * (x1 - x0) / w - 0.5, y0 + (pts[:, 1] + 0.5) * (y1 - y0) / h - 0.5], 1)
-        gt = np.asarray(truth["contact_points_2d"])
-        errors += np.linalg.norm(full[:, None] - gt[None], axis=-1).min(axis=1).tolist()
-        want = truth["parts"][truth["grasped_part"]]
-        for u, v in np.rint(full).astype(int):
-            on_part.append(bool((truth["part_labels"][max(v - 1, 0) : v + 2, max(u - 1, 0) : u + 2] == want).any()))
-    return len(rows), float(np.median(errors)), float(np.percentile(errors, 90)), float(np.mean(on_part))
+    for clip, box, pts, w in table:
+        full = full_frame_points({"crop_box": box, "contact_points": pts, "image_width": w})
+        scored = score_points(full, read_truth(root, clip))
+        errors += scored["errors"]
+        on_part += scored["on_part"]
+    return len(table), float(np.median(errors)), float(np.percentile(errors, 90)), float(np.mean(on_part))
 
 
 def main() -> None:

@@ -67,6 +67,11 @@ def ingest_hoi4d(
                                                           "kps2D with depth (optional; never shipped)."),
     crop_size: int = typer.Option(256, "--crop-size", help="Side of the stored square crop in px (0 = native)."),
     contact_points: int = typer.Option(5, "--contact-points", help="Contact points per triplet (about 5)."),
+    source_surface: bool = typer.Option(True, "--source-surface/--no-source-surface",
+                                        help="Mine contact points on the unoccluded object in the source frame, "
+                                             "near the hand carried there (decodes its depth too); "
+                                             "--no-source-surface keeps the contact frame's points, carried "
+                                             "and snapped."),
     shift_raw_masks: bool = typer.Option(True, "--shift-raw-masks/--no-shift-raw-masks",
                                          help="Move raw 2Dseg/mask of cameras 2-4 onto the RGB grid (official "
                                               "offsets); shift_mask folders are used as they are."),
@@ -117,7 +122,8 @@ def ingest_hoi4d(
         run_id = f"hoi4d-{hashlib.sha1(key.encode()).hexdigest()[:10]}"
     options = jobs.IngestOptions(
         run_id=run_id,
-        mining=MiningOptions(crop_size=crop_size, num_contact_points=contact_points, mano_dir=mano),
+        mining=MiningOptions(crop_size=crop_size, num_contact_points=contact_points, mano_dir=mano,
+                             source_surface=source_surface),
         shift_raw_masks=shift_raw_masks,
     )
     try:

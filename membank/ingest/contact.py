@@ -75,6 +75,9 @@ class MiningOptions:
     # A part seen beside the fingers but behind them (mug body behind the handle) is 2-3 cm away.
     contact_distance: float = 0.015
     contact_spacing: float = 0.01  # m between contact points mined on the unoccluded surface (a fingertip's patch)
+    # Contact points from the unoccluded object at the source frame (step 5; one more depth frame decoded);
+    # False keeps the contact-frame points of step 3, carried and snapped.
+    source_surface: bool = True
     hand_box_pad: float = 0.4  # hand pixels kept inside the kps2D box padded by this fraction
     occlusion_margin: int = 2  # px around the object box that must be hand-free in the source frame
     max_lookback: int | None = 90  # frames searched back from t_c for the source frame (None = to frame 0)
@@ -265,16 +268,18 @@ def _mine_window(clip, side, category, window, contact: _Contact, K, opt, source
     with stage("decode"):
         rgb = clip.rgb([t_0])[t_0]
         _check_size(rgb, K, clip, "RGB", t_0)
-        depth_0 = clip.depth([t_0])[t_0]
-        _check_size(depth_0, K, clip, "depth", t_0)
-    with stage("contact"):
-        joints_0 = _carry(kp3d, clip, t_c, t_0)
-        surface = touching_surface(comp_0, depth_0, K, joints_0, opt)
-        if surface.any():
-            # The unoccluded object shows the faces the fingers hid at t_c: mine them there.
-            part_index = int(np.bincount(labels_0[surface]).argmax())
-            surface &= labels_0 == part_index
-            uv_0 = surface_contact_points(surface, depth_0, K, joints_0, opt)
+    if opt.source_surface:
+        with stage("decode"):
+            depth_0 = clip.depth([t_0])[t_0]
+            _check_size(depth_0, K, clip, "depth", t_0)
+        with stage("contact"):
+            joints_0 = _carry(kp3d, clip, t_c, t_0)
+            surface = touching_surface(comp_0, depth_0, K, joints_0, opt)
+            if surface.any():
+                # The unoccluded object shows the faces the fingers hid at t_c: mine them there.
+                part_index = int(np.bincount(labels_0[surface]).argmax())
+                surface &= labels_0 == part_index
+                uv_0 = surface_contact_points(surface, depth_0, K, joints_0, opt)
     with stage("crop"):
         part_0 = comp_0 & (labels_0 == part_index)
         uv_0 = snap_to_mask(uv_0, part_0 if part_0.any() else comp_0)

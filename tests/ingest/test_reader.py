@@ -1,5 +1,6 @@
 """The HOI4D reader against every pitfall of hoi4d-format.md §8 (one fixture each)."""
 
+import dataclasses
 import json
 import pickle
 
@@ -159,6 +160,9 @@ def test_only_needed_frames_are_decoded(tmp_path, monkeypatch):
     # depth at the contact frame (lifting) and at the source frame (the unoccluded surface), RGB at the source
     assert sorted(asked) == [("depth", [11]), ("depth", [12]), ("rgb", [11])]
     assert len(clip._masks) < 30
+    asked.clear()
+    assert len(mine_clip(_open(tmp_path), dataclasses.replace(OPTS, source_surface=False)).rows) == 1
+    assert sorted(asked) == [("depth", [12]), ("rgb", [11])]
 
 
 def test_raw_masks_of_cameras_2_to_4_are_shifted_onto_rgb(tmp_path):
