@@ -150,21 +150,48 @@ def build_scene_cloud(
     up = -np.array([0.0, 0.0, 1.0]) if expected_up is None else expected_up
     offset = None
     if len(pts) >= 50:
-        o3d.utility.random.seed(cfg.seed)
-        plane, inliers = pcd.segment_plane(cfg.table_distance, 3, 200)
-        n, d = np.asarray(plane[:3], dtype=np.float64), float(plane[3])
-        d /= np.linalg.norm(n)
-        n /= np.linalg.norm(n)
+        n, d, inliers = fit_plane_ransac(pts, cfg.table_distance, 200, cfg.seed)
         # Orient the plane normal toward the camera (origin): that is "up" for a camera above the table.
         if d < 0:
             n, d = -n, -d
-        big = len(inliers) >= cfg.table_min_fraction * len(pts)
+        big = inliers >= cfg.table_min_fraction * len(pts)
         aligned = expected_up is None or float(n @ expected_up) > np.cos(np.radians(25))
         if big and aligned:
             up, offset = n, d
             table = pts @ n + d < cfg.table_distance
     T = None if T_base_cam is None else np.asarray(T_base_cam, dtype=np.float64)
     return SceneCloud(pts, normals, table, flags & ~table, up / np.linalg.norm(up), offset, T)
+
+
+def fit_plane_ransac(points: np.ndarray, distance: float, iterations: int, seed: int) -> tuple[np.ndarray, float, int]:
+    """The plane ``n·x + d = 0`` (unit ``n``) holding the most of ``points`` (N, 3) within ``distance``: the best
+    of ``iterations`` planes through three random points (seeded), refitted by least squares to its inliers.
+
+    Our own, not open3d's ``segment_plane``: that one gives other planes for the same seed with another
+    OpenMP thread count or in a process forked after open3d ran, which made evaluation episodes depend on
+    the worker count. Returns ``(n, d, number of inliers)``."""
+    rng = np.random.default_rng(seed)
+    a, b, c = (points[i] for i in rng.integers(0, len(points), size=(3, iterations)))
+    normals = np.cross(b - a, c - a)
+    length = np.linalg.norm(normals, axis=1)
+    ok = length > 1e-12
+    if not ok.any():
+        raise ValueError("cannot fit a plane: the points are collinear")
+    normals = normals[ok] / length[ok, None]
+    offsets = -np.einsum("ij,ij->i", normals, a[ok])
+
+    counts = np.zeros(len(normals), int)
+    for start in range(0, len(points), 8192):  # (chunk, planes) at a time: bounded memory
+        counts += (np.abs(points[start : start + 8192] @ normals.T + offsets) < distance).sum(axis=0)
+    best = int(np.argmax(counts))
+    on = np.abs(points @ normals[best] + offsets[best]) < distance
+    centre = points[on].mean(axis=0)
+    n = np.linalg.svd(points[on] - centre, full_matrices=False)[2][2]
+    d = -float(n @ centre)
+    count = int((np.abs(points @ n + d) < distance).sum())
+    if count < int(counts[best]):
+        n, d, count = normals[best], float(offsets[best]), int(counts[best])
+    return n, d, count
 
 
 def _perpendicular(a: np.ndarray) -> np.ndarray:

@@ -255,7 +255,8 @@ def run_plan(
             import multiprocessing as mp
             from concurrent.futures import ProcessPoolExecutor, as_completed
 
-            ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+            # Workers start clean (forkserver): no threads or native-library state inherited from the parent.
+            ctx = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
             with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker,
                                      initargs=(runner_factory,)) as pool:
                 futures = {pool.submit(_run_in_worker, item): item for item in work.todo}

@@ -154,3 +154,40 @@ def test_candidates_lift_synthetic_world_objects(category):
         assert "success" in outcomes, outcomes
     finally:
         scene.close()
+
+
+def _plane_with_clutter(seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    table = np.c_[rng.uniform(-0.3, 0.3, (6000, 2)), 0.7 + rng.normal(0, 0.002, 6000)]
+    clutter = rng.normal(0, 0.04, (2000, 3)) + [0.0, 0.0, 0.6]
+    return np.r_[table, clutter]
+
+
+def test_table_plane_fit_finds_the_table_and_is_seeded():
+    from pipeline.candidates import fit_plane_ransac
+
+    pts = _plane_with_clutter()
+    n, d, count = fit_plane_ransac(pts, 0.006, 200, seed=3)
+    assert abs(abs(n[2]) - 1.0) < 1e-3 and abs(abs(d) - 0.7) < 2e-3
+    assert 5800 <= count <= 6300
+    again = fit_plane_ransac(pts, 0.006, 200, seed=3)
+    assert np.array_equal(n, again[0]) and d == again[1] and count == again[2]
+
+
+def _fit_in_child(pts):
+    from pipeline.candidates import fit_plane_ransac
+
+    return fit_plane_ransac(pts, 0.006, 200, seed=3)
+
+
+def test_table_plane_fit_is_the_same_in_a_forked_worker():
+    # open3d's segment_plane gave another plane in a process forked after it ran; evaluation workers fork
+    import multiprocessing as mp
+
+    from pipeline.candidates import fit_plane_ransac
+
+    pts = _plane_with_clutter()
+    here = fit_plane_ransac(pts, 0.006, 200, seed=3)
+    with mp.get_context("fork").Pool(1) as pool:
+        there = pool.apply(_fit_in_child, (pts,))
+    assert np.array_equal(here[0], there[0]) and here[1:] == there[1:]
