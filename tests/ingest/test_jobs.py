@@ -226,3 +226,21 @@ def test_missing_root_and_empty_root(tmp_path):
     (tmp_path / "empty").mkdir()
     out = membank("ingest", "hoi4d", str(tmp_path / "empty"), "--out", str(tmp_path / "bank"))
     assert out.returncode == 2 and "no clips" in out.stderr
+
+
+def test_no_source_surface_keeps_the_contact_frame_points(tmp_path):
+    from membank.ingest.contact import mine_clip
+    from membank.ingest.hoi4d import Hoi4dClip
+
+    root = tmp_path / "ds"
+    write_drawn(root)
+    points = {}
+    for flag, surface in (("--source-surface", True), ("--no-source-surface", False)):
+        bank = tmp_path / flag
+        out = membank("ingest", "hoi4d", str(root), "--out", str(bank), flag, "-j", "1", "--no-progress")
+        assert out.returncode == 0, out.stderr
+        (stored,) = Bank.open(bank).connect().execute("select contact_points from triplets").fetchall()
+        mined = mine_clip(Hoi4dClip(Hoi4dRoots.discover(root), CLIP), MiningOptions(source_surface=surface))
+        np.testing.assert_allclose(np.asarray(stored[0]), mined.rows[0]["contact_points"], atol=1e-5)
+        points[surface] = np.asarray(stored[0])
+    assert not np.allclose(points[True], points[False])  # the two miners differ on this clip
