@@ -30,7 +30,6 @@ import numpy as np
 from membank.ingest import contact
 from membank.ingest.contact import MiningOptions, mine_clip
 from membank.ingest.hoi4d import Hoi4dClip, Hoi4dRoots
-from membank.ingest.hoi4d.paths import read_clip_list
 
 METHODS = ("surface", "contact-frame", "surface, true joints")
 
@@ -77,28 +76,16 @@ def _mine(job: tuple[str, str, str]) -> tuple[str, str, list[dict]]:
 
 
 def main() -> None:
-    from pipeline.sim.clips import synth_hoi4d
+    from synth_sets import add_set_arguments, clip_ids, render_sets
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", default="0,1,2")
-    ap.add_argument("--clips", type=int, default=12)
-    ap.add_argument("--size", default="640x360")
-    ap.add_argument("--frames", type=int, default=40)
-    ap.add_argument("--work", type=Path, default=None, help="keep the rendered sets here (default: a temp dir)")
-    ap.add_argument("-j", "--workers", type=int, default=2)
+    add_set_arguments(ap)
     args = ap.parse_args()
-    size = tuple(int(v) for v in args.size.split("x"))
-    seeds = [int(s) for s in args.seeds.split(",")]
 
     with tempfile.TemporaryDirectory() as tmp:
-        work = args.work or Path(tmp)
-        roots = {}
-        for seed in seeds:
-            root = work / f"seed{seed}"
-            synth_hoi4d(root, args.clips, seed, size, args.frames, workers=args.workers)
-            roots[seed] = root
-        jobs = [(str(root), c if isinstance(c, str) else c.path, m)
-                for root in roots.values() for c in read_clip_list(root / "release.txt") for m in METHODS]
+        roots = render_sets(args, args.work or Path(tmp))
+        seeds = list(roots)
+        jobs = [(str(root), c, m) for root in roots.values() for c in clip_ids(root) for m in METHODS]
         results: dict[tuple[str, str], list[dict]] = {}
         with ProcessPoolExecutor(args.workers) as pool:
             for root, method, scored in pool.map(_mine, jobs):

@@ -24,7 +24,6 @@ import numpy as np
 from membank import hand
 from membank.ingest.contact import MiningOptions, mine_clip
 from membank.ingest.hoi4d import Hoi4dClip, Hoi4dRoots
-from membank.ingest.hoi4d.paths import read_clip_list
 
 
 def _gestures(job: tuple[str, str]) -> list[tuple[np.ndarray, np.ndarray, str]]:
@@ -59,25 +58,15 @@ def same_type_rate(similarity: np.ndarray, types: np.ndarray, k: int) -> float:
 
 
 def main() -> None:
-    from pipeline.sim.clips import synth_hoi4d
+    from synth_sets import add_set_arguments, clip_ids, render_sets
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", default="0,1,2")
-    ap.add_argument("--clips", type=int, default=12)
-    ap.add_argument("--size", default="640x360")
-    ap.add_argument("--frames", type=int, default=40)
-    ap.add_argument("--work", type=Path, default=None, help="keep the rendered sets here (default: a temp dir)")
-    ap.add_argument("-j", "--workers", type=int, default=2)
+    add_set_arguments(ap)
     args = ap.parse_args()
-    size = tuple(int(v) for v in args.size.split("x"))
 
     with tempfile.TemporaryDirectory() as tmp:
-        work = args.work or Path(tmp)
-        jobs = []
-        for seed in (int(s) for s in args.seeds.split(",")):
-            root = work / f"seed{seed}"
-            synth_hoi4d(root, args.clips, seed, size, args.frames, workers=args.workers)
-            jobs += [(str(root), c if isinstance(c, str) else c.path) for c in read_clip_list(root / "release.txt")]
+        roots = render_sets(args, args.work or Path(tmp))
+        jobs = [(str(root), c) for root in roots.values() for c in clip_ids(root)]
         with ProcessPoolExecutor(args.workers) as pool:
             found = [t for clip in pool.map(_gestures, jobs) for t in clip]
     mined = np.stack([f[0] for f in found])

@@ -171,6 +171,7 @@ class _Contact:
     frame: int
     hand: HandPickle
     hand_mask: np.ndarray  # (H, W) bool
+    beside: np.ndarray  # (H, W) bool, hand_mask grown by the touch test's dilation
     component: np.ndarray  # (H, W) bool, the contacted object
     labels: np.ndarray  # (H, W) uint8, the frame's palette indices
 
@@ -207,7 +208,7 @@ def _find_contact(clip, side, hand_index, category, window, pickle_frames, opt, 
         component = labels == comp_label
         if component.sum() < opt.min_component_pixels:
             continue
-        return _Contact(t, hp, hand_mask, component, idx)
+        return _Contact(t, hp, hand_mask, hand_d, component, idx)
     return None
 
 
@@ -250,9 +251,7 @@ def _mine_window(clip, side, category, window, contact: _Contact, K, opt, source
         gesture = hand.canonicalize(kp3d, side)
     with stage("contact"):
         touched = touching_pixels(contact.hand_mask, contact.component, contact.hand.kps2d, depth_c, K, kp3d, opt)
-        kernel = np.ones((opt.dilation, opt.dilation), np.uint8)
-        beside = cv2.dilate(contact.hand_mask.view(np.uint8), kernel).astype(bool)
-        part_index = contacted_part(contact.labels, touched, beside, contact.component)
+        part_index = contacted_part(contact.labels, touched, contact.beside, contact.component)
         # Where the palette tells parts apart (HOI4D's articulated objects), mine the grasped part alone.
         part = contact.component & (contact.labels == part_index)
         touched &= part
