@@ -1,8 +1,10 @@
 """Accuracy of the 3-D hand joints lifted from ``kps2D`` + depth at ingest, against the synthetic world's truth.
 
 Renders (or reuses) synthetic HOI4D-layout clips, mines them with the ingest miner, and for every triplet
-lifts its contact-frame ``kps2D`` twice: with the previous chain-placement lifting (:func:`baseline_lift`,
-kept here as the baseline only) and with :func:`membank.ingest.lifting.lift_keypoints`. Against
+lifts its contact-frame ``kps2D`` three ways: with the previous chain-placement lifting (:func:`baseline_lift`,
+kept here as the baseline only), with :func:`membank.ingest.lifting.lift_keypoints` given no object mask,
+and with it given the object's mask as the ingest miner does (joints whose pixel shows the object behind
+other skin are bounded by it). Against
 ``_truth/<clip>/truth.npz`` it prints, side by side:
 
 - per-joint 3-D error (mm): all joints, joints whose pixel shows their own hand, hidden joints (pixel shows
@@ -90,7 +92,7 @@ def baseline_lift(kps: np.ndarray, depth: np.ndarray, mask: np.ndarray, K: Intri
 
 # --- measurement ------------------------------------------------------------------------------------------
 def _hands(root: Path):
-    """(clip, side, grasp type, kps2d, depth, hand mask, K, true (21, 3)) of every mined triplet."""
+    """(clip, side, grasp type, kps2d, depth, hand mask, K, true (21, 3), object mask) of every mined triplet."""
     from pipeline.sim.clips import read_truth
 
     roots = Hoi4dRoots.discover(root)
@@ -102,8 +104,9 @@ def _hands(root: Path):
             t, side = row["contact_frame"], row["hand_side"]
             kps = np.asarray(row["keypoints_2d"], float)
             mask = contact.hand_mask_of(clip.mask(t), clip.category.hand_index(side), kps, opt.hand_box_pad)
+            obj = np.isin(clip.mask(t), np.array(clip.category.object_indices, np.uint8))
             yield (cid.path, side, truth["grasp_type"], kps, clip.depth([t])[t], mask, clip.intrinsics,
-                   np.asarray(truth["keypoints_3d"][t], float))
+                   np.asarray(truth["keypoints_3d"][t], float), obj)
 
 
 def _figures(lifted, truths, sides, clips, types, visible, seconds) -> dict[str, float]:
@@ -140,9 +143,9 @@ def _perturbed(samples: list, depth_sigma: float, pixel_sigma: float) -> list:
     """Samples with Gaussian noise on the depth readings (zeros stay zero) and on the 2-D joints (seeded)."""
     rng = np.random.default_rng(0)
     out = []
-    for clip, side, grasp, kps, depth, mask, K, truth in samples:
+    for clip, side, grasp, kps, depth, mask, K, truth, obj in samples:
         noisy = np.where(depth > 0, depth + rng.normal(0, depth_sigma, depth.shape), 0).astype(np.float32)
-        out.append((clip, side, grasp, kps + rng.normal(0, pixel_sigma, kps.shape), noisy, mask, K, truth))
+        out.append((clip, side, grasp, kps + rng.normal(0, pixel_sigma, kps.shape), noisy, mask, K, truth, obj))
     return out
 
 
@@ -181,9 +184,14 @@ def main() -> None:
     visible = np.stack([s[5][np.clip(np.round(s[3][:, 1]).astype(int), 0, s[5].shape[0] - 1),
                              np.clip(np.round(s[3][:, 0]).astype(int), 0, s[5].shape[1] - 1)] for s in samples])
     results = {}
-    for name, lift in (("baseline (chain placement)", baseline_lift), ("robust least squares", lift_keypoints)):
+    methods = {
+        "baseline (chain placement)": lambda s: baseline_lift(*s[3:7], side=s[1]),
+        "least squares, no object": lambda s: lift_keypoints(*s[3:7], side=s[1]),
+        "least squares (ingest)": lambda s: lift_keypoints(*s[3:7], side=s[1], object_mask=s[8]),
+    }
+    for name, lift in methods.items():
         t0 = time.perf_counter()
-        lifted = [lift(kps, depth, mask, K, side=side) for _, side, _, kps, depth, mask, K, _ in samples]
+        lifted = [lift(s) for s in samples]
         results[name] = _figures(lifted, truths, sides, clips, types, visible, time.perf_counter() - t0)
     names = list(results)
     print(f"\n{len(samples)} hands from {len(set(clips))} clips; grasp types: "

@@ -247,7 +247,7 @@ def _mine_window(clip, side, category, window, contact: _Contact, K, opt, source
         depth_c = clip.depth([t_c])[t_c]
         _check_size(depth_c, K, clip, "depth", t_c)
     with stage("lift"):
-        kp3d, kp_source = keypoints_3d(contact.hand, side, depth_c, contact.hand_mask, K, opt)
+        kp3d, kp_source = keypoints_3d(contact.hand, side, depth_c, contact.hand_mask, contact.component, K, opt)
         gesture = hand.canonicalize(kp3d, side)
     with stage("contact"):
         touched = touching_pixels(contact.hand_mask, contact.component, contact.hand.kps2d, depth_c, K, kp3d, opt)
@@ -596,11 +596,12 @@ def crop_with_padding(image: np.ndarray, box: tuple[int, ...]) -> np.ndarray:
     return out
 
 
-def keypoints_3d(hp: HandPickle, side: str, depth: np.ndarray, hand_mask: np.ndarray, K: Intrinsics,
-                 opt: MiningOptions) -> tuple[np.ndarray, str]:
-    """``(21, 3)`` m camera-frame joints at the contact frame and how they were made ('mano' | 'depth')."""
+def keypoints_3d(hp: HandPickle, side: str, depth: np.ndarray, hand_mask: np.ndarray, object_mask: np.ndarray,
+                 K: Intrinsics, opt: MiningOptions) -> tuple[np.ndarray, str]:
+    """``(21, 3)`` m camera-frame joints at the contact frame and how they were made ('mano' | 'depth');
+    ``object_mask`` ``(H, W)`` bool is the grasped object there."""
     if opt.mano_dir is not None:
         from membank.ingest.mano import mano_joints
 
         return mano_joints(opt.mano_dir, hp.pose_coeff, hp.beta, hp.trans, side), "mano"
-    return lift_keypoints(hp.kps2d, depth, hand_mask, K, opt.lift, side), "depth"
+    return lift_keypoints(hp.kps2d, depth, hand_mask, K, opt.lift, side, object_mask), "depth"

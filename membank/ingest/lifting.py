@@ -20,9 +20,13 @@ readings farther than ``depth_jump`` from the hand's median depth are dropped. W
 shows a non-hand surface in front of the nearby hand skin (the object the finger wraps behind), the joint is
 *hidden*: no reading, and a one-sided residual keeps it at least ``o_j`` behind that surface; a joint on a
 hand pixel is likewise never in front of what its pixel shows (one-sided, soft-L1). A non-hand surface
-*behind* the nearby skin (the object under a finger whose 2-D joint is a little off the mask, background)
-bounds nothing. Joints hidden behind the object thus land behind it at anatomical distances from their
-visible neighbours instead of on the occluder's face.
+*behind* the nearby skin is ambiguous: the object under a finger whose 2-D joint is a little off the mask,
+or the object the finger is hidden behind while the nearby skin is another finger in front (a thumb across
+a pinky wrapped round a mug). Given ``object_mask``, such a joint on the grasped object is kept at most
+``finger_radius`` in front of it (the centre of a finger touching it); background bounds nothing (a 2-D
+joint off the finger's edge over the table would otherwise be pulled onto the table). Joints hidden
+behind the object thus land behind it at anatomical distances from their visible neighbours instead of on
+the occluder's face.
 
 **(b) Bone lengths.** Each of the 20 :data:`membank.hand.BONES` and four palm links between knuckles
 (which fix the palm, i.e. the frame of the canonical gesture) should measure ``s ×`` an adult template
@@ -115,7 +119,8 @@ class _Observations:
 
 
 def lift_keypoints(kps2d: np.ndarray, depth: np.ndarray, hand_mask: np.ndarray, K: Intrinsics,
-                   options: LiftOptions | None = None, side: hand.HandSide = "right") -> np.ndarray:
+                   options: LiftOptions | None = None, side: hand.HandSide = "right",
+                   object_mask: np.ndarray | None = None) -> np.ndarray:
     """Lift ``(21, 2)`` px joints to ``(21, 3)`` m camera-frame joints (see the module docstring).
 
     Args:
@@ -124,13 +129,14 @@ def lift_keypoints(kps2d: np.ndarray, depth: np.ndarray, hand_mask: np.ndarray, 
         hand_mask: ``(H, W)`` bool, this hand's pixels.
         K: intrinsics of the frame.
         side: which hand (fixes which side of the palm the fingers flex towards).
+        object_mask: ``(H, W)`` bool, the grasped object's pixels, if known (bounds joints hidden behind it).
 
     Raises ``ValueError`` when the hand mask has no depth readings at all.
     """
     from scipy.optimize import least_squares
 
     opt = options or LiftOptions()
-    obs = _observe(np.asarray(kps2d, float), depth, hand_mask, K, opt, side)
+    obs = _observe(np.asarray(kps2d, float), depth, hand_mask, K, opt, side, object_mask)
     best = None
     starts = [_start(obs, opt, push) for push in _PUSHES]
     for x0 in [*starts, *(_chain_start(obs, opt, x) for x in starts)]:
@@ -141,7 +147,7 @@ def lift_keypoints(kps2d: np.ndarray, depth: np.ndarray, hand_mask: np.ndarray, 
 
 
 def _observe(kps: np.ndarray, depth: np.ndarray, hand_mask: np.ndarray, K: Intrinsics,
-             opt: LiftOptions, side: str) -> _Observations:
+             opt: LiftOptions, side: str, object_mask: np.ndarray | None) -> _Observations:
     h, w = depth.shape
     valid = hand_mask & (depth > 0)
     if not valid.any():
@@ -168,10 +174,13 @@ def _observe(kps: np.ndarray, depth: np.ndarray, hand_mask: np.ndarray, K: Intri
         if valid[iv, iu]:
             front[j] = seen if abs(seen - median) <= opt.depth_jump else 0.0  # a gross outlier bounds nothing
         elif seen > 0:
-            # not this hand: hidden when in front of the hand skin nearby; a surface behind it (the object
-            # under a finger whose 2-D joint is a little off the mask, background) bounds nothing
+            # not this hand: hidden when in front of the hand skin nearby; the object behind that skin
+            # bounds the joint loosely (it may be just off its own finger), anything else behind not at all
             hidden[j] = seen < (skin if skin is not None else median)
-            front[j] = seen if hidden[j] else 0.0
+            if hidden[j]:
+                front[j] = seen
+            elif object_mask is not None and object_mask[iv, iu]:
+                front[j] = seen - opt.finger_radius
         if skin is not None and not hidden[j]:
             read[j], reading[j] = True, skin + offset[j]
     sigma = np.where(_covered(kps, opt.finger_radius * K.fx / median), opt.covered_sigma, opt.depth_sigma)

@@ -159,3 +159,25 @@ def test_a_hand_without_depth_is_a_clear_error():
     s = _scene(occlude=False)
     with pytest.raises(ValueError, match="no depth readings on the hand mask"):
         lift_keypoints(s.kps, np.zeros_like(s.depth), s.hand_mask, K)
+
+
+def test_a_finger_hidden_behind_the_object_under_other_skin_is_kept_behind_the_object():
+    # A pinky wrapped behind a mug while the thumb lies across it in front: the pinky joints' own pixels show
+    # the object, the skin around them is the thumb's, centimetres nearer than the pinky.
+    s = _scene(0.5, occlude=False)
+    joints = list(hand.FINGERS["pinky"])
+    depth, labels = s.depth.copy(), s.labels.copy()
+    z_obj = s.truth[joints, 2].min() - 0.02
+    for j in joints:
+        u, v = np.round(s.kps[j]).astype(int)
+        depth[v - 7 : v + 8, u - 7 : u + 8], labels[v - 7 : v + 8, u - 7 : u + 8] = z_obj - 0.03, HAND_LABEL
+    for j in joints:
+        u, v = np.round(s.kps[j]).astype(int)
+        depth[v - 1 : v + 2, u - 1 : u + 2], labels[v - 1 : v + 2, u - 1 : u + 2] = z_obj, OBJECT_LABEL
+    hand_mask, obj = labels == HAND_LABEL, labels == OBJECT_LABEL
+    fooled = lift_keypoints(s.kps, depth, hand_mask, K)
+    bounded = lift_keypoints(s.kps, depth, hand_mask, K, object_mask=obj)
+    assert (fooled[joints, 2] < z_obj - 0.015).any()  # without the object's mask the thumb's skin is read
+    assert (bounded[joints, 2] > z_obj - LiftOptions().finger_radius - 0.002).all()
+    err, err_fooled = (np.linalg.norm(p[joints] - s.truth[joints], axis=1) for p in (bounded, fooled))
+    assert err.max() < 0.5 * err_fooled.max()
