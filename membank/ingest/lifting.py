@@ -113,7 +113,7 @@ class _Observations:
     offset: np.ndarray  # (21,) m, joint centre behind the visible skin
     sigma: np.ndarray  # (21,) m, tolerance of each reading (wider where another part of the hand may show)
     hidden: np.ndarray  # (21,) bool, own pixel shows a surface in front of the hand
-    front: np.ndarray  # (21,) m, depth of what the joint's own pixel shows (0 = nothing)
+    front: np.ndarray  # (21,) m, what bounds the joint from the front: its pixel's surface (0 = nothing)
     median: float  # m, the hand's median depth
     chirality: float  # +1 right hand, -1 left: (index MCP − wrist) × (pinky MCP − wrist) × this = palmar
 
@@ -136,6 +136,8 @@ def lift_keypoints(kps2d: np.ndarray, depth: np.ndarray, hand_mask: np.ndarray, 
     from scipy.optimize import least_squares
 
     opt = options or LiftOptions()
+    if object_mask is not None and np.shape(object_mask) != np.shape(depth):
+        raise ValueError(f"object_mask is {np.shape(object_mask)}, the depth map is {np.shape(depth)}")
     obs = _observe(np.asarray(kps2d, float), depth, hand_mask, K, opt, side, object_mask)
     best = None
     starts = [_start(obs, opt, push) for push in _PUSHES]

@@ -159,6 +159,8 @@ def test_a_hand_without_depth_is_a_clear_error():
     s = _scene(occlude=False)
     with pytest.raises(ValueError, match="no depth readings on the hand mask"):
         lift_keypoints(s.kps, np.zeros_like(s.depth), s.hand_mask, K)
+    with pytest.raises(ValueError, match=r"object_mask is \(10, 10\), the depth map is \(360, 480\)"):
+        lift_keypoints(s.kps, s.depth, s.hand_mask, K, object_mask=np.zeros((10, 10), bool))
 
 
 def test_a_finger_hidden_behind_the_object_under_other_skin_is_kept_behind_the_object():
