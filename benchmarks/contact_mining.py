@@ -20,8 +20,6 @@ Run: .venv/bin/python benchmarks/contact_mining.py [--seeds 0,1,2] [--clips 12] 
 
 from __future__ import annotations
 
-import argparse
-import tempfile
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -76,14 +74,9 @@ def _mine(job: tuple[str, str, str]) -> tuple[str, str, list[dict]]:
 
 
 def main() -> None:
-    from synth_sets import add_set_arguments, clip_ids, render_sets
+    from synth_sets import clip_ids, rendered_sets
 
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    add_set_arguments(ap)
-    args = ap.parse_args()
-
-    with tempfile.TemporaryDirectory() as tmp:
-        roots = render_sets(args, args.work or Path(tmp))
+    with rendered_sets(__doc__.splitlines()[0]) as (args, roots):
         seeds = list(roots)
         jobs = [(str(root), c, m) for root in roots.values() for c in clip_ids(root) for m in METHODS]
         results: dict[tuple[str, str], list[dict]] = {}

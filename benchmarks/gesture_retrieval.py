@@ -14,8 +14,6 @@ Run: .venv/bin/python benchmarks/gesture_retrieval.py [--seeds 0,1,2] [--clips 1
 
 from __future__ import annotations
 
-import argparse
-import tempfile
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -58,14 +56,9 @@ def same_type_rate(similarity: np.ndarray, types: np.ndarray, k: int) -> float:
 
 
 def main() -> None:
-    from synth_sets import add_set_arguments, clip_ids, render_sets
+    from synth_sets import clip_ids, rendered_sets
 
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    add_set_arguments(ap)
-    args = ap.parse_args()
-
-    with tempfile.TemporaryDirectory() as tmp:
-        roots = render_sets(args, args.work or Path(tmp))
+    with rendered_sets(__doc__.splitlines()[0]) as (args, roots):
         jobs = [(str(root), c) for root in roots.values() for c in clip_ids(root)]
         with ProcessPoolExecutor(args.workers) as pool:
             found = [t for clip in pool.map(_gestures, jobs) for t in clip]

@@ -5,6 +5,9 @@ other benchmark) skips the rendering."""
 from __future__ import annotations
 
 import argparse
+import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 from membank.ingest.hoi4d.paths import read_clip_list
@@ -29,6 +32,17 @@ def render_sets(args: argparse.Namespace, work: Path) -> dict[int, Path]:
         roots[seed] = work / f"seed{seed}"
         synth_hoi4d(roots[seed], args.clips, seed, size, args.frames, workers=args.workers)
     return roots
+
+
+@contextmanager
+def rendered_sets(description: str) -> Iterator[tuple[argparse.Namespace, dict[int, Path]]]:
+    """Parse the set options from the command line and yield ``(args, {seed: root})``, the sets rendered under
+    ``--work`` (kept) or a temporary directory (removed on exit)."""
+    ap = argparse.ArgumentParser(description=description)
+    add_set_arguments(ap)
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        yield args, render_sets(args, args.work or Path(tmp))
 
 
 def clip_ids(root: Path) -> list[str]:
