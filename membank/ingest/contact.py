@@ -28,9 +28,10 @@ Grasp → Pickup → carry …, see :func:`membank.ingest.hoi4d.actions.interact
 5. **Contact points on the unoccluded surface** (:func:`touching_surface`, :func:`surface_contact_points`):
    ``t_0`` shows the faces the fingers hid at ``t_c``. The object's pixels there within
    ``contact_distance`` of the carried skeleton's bones are the touched surface and their majority
-   palette index the part; the points are seeded where the two fingertips nearest the surface touch it and
-   grown from those seeds, closest first, ``contact_spacing`` apart. Every point is then snapped onto the
-   part's mask at ``t_0`` (the object's, where the palette has one index).
+   palette index the part; the points are seeded where the thumb and index tips touch it (where
+   neither does, a hook, the two fingertips nearest the surface) and grown from those seeds, closest first,
+   ``contact_spacing`` apart. Every point is then snapped onto the part's mask at ``t_0`` (the object's,
+   where the palette has one index).
 6. **Crop** ``t_0`` square around the object (side = ``crop_scale`` × the box's longer side, at least
    ``min_crop_fraction`` of the frame height; may pass the border: zero padding), resized to
    ``crop_size``; contact points are expressed in the stored crop's pixels.
@@ -507,21 +508,28 @@ def surface_contact_points(surface: np.ndarray, depth: np.ndarray, K: Intrinsics
                            opt: MiningOptions) -> np.ndarray:
     """``(k, 2)`` contact pixels (u, v) on ``surface`` (:func:`touching_surface`), k ≤ num_contact_points.
 
-    Seeds: for the two fingertips of ``joints`` ``(21, 3)`` nearest the surface, if within
-    ``opt.contact_distance``, the surface pixel nearest each in 3-D. Then the surface pixels nearest the
-    seeds in 3-D (nearest the bones when no fingertip touches, as in a hook grasp), closest first, each at
-    least ``opt.contact_spacing`` from those taken. The grasp is where the fingertips are: the fingers
-    curled out of a pinch's way brush the part below (a bottle's shoulder under a pinched cap, a kettle's
-    body around its lid), and a hidden finger's lifted joints can be centimetres off; HOI4D's palette rarely
-    tells such parts apart. Growing from the seeds, not farthest-point sampling the band, for the same
-    reason: the edge of the band is where the brushed part begins."""
+    Seeds: the surface pixels nearest (in 3-D) the thumb and index tips of ``joints`` ``(21, 3)`` that lie
+    within ``opt.contact_distance``; where neither does (a hook grasp), those of the two fingertips nearest
+    the surface within that distance. Then the surface pixels nearest the seeds in 3-D (nearest the bones
+    when no fingertip touches), closest first, each at least ``opt.contact_spacing`` from those taken. The
+    grasp is where the fingertips are: the fingers curled out of a pinch's way brush the part below (a
+    bottle's shoulder under a pinched cap, a kettle's body around its lid); HOI4D's palette rarely tells
+    such parts apart. Thumb and index because they are the opposing pair of every grasp but the hook
+    (pinch, tripod, lateral, power), and the digits an egocentric camera sees best: the others curl behind
+    the object, where lifting bounds their depth rather than reads it (over 180 synthetic clips a lifted
+    tip was > 3 cm off for 3 % of thumbs, 6 % of index fingers, 13–19 % of the others), and such a tip
+    held at the object's face would seed the brushed part (seeding the two nearest tips put 9 of 871
+    points off the grasped part there, thumb and index 1). Growing from the seeds, not farthest-point
+    sampling the band, for the same reason: the edge of the band is where the brushed part begins."""
     from scipy.spatial import cKDTree
 
     vs, us = np.nonzero(surface)
     pool = np.stack([us, vs], axis=1).astype(float)
     points = K.deproject(pool, depth[vs, us])
     d_tip, i_tip = cKDTree(points).query(joints[list(hand.FINGERTIPS)], distance_upper_bound=opt.contact_distance)
-    seeds = [int(i_tip[k]) for k in np.argsort(d_tip, kind="stable")[:2] if np.isfinite(d_tip[k])]
+    touching = [k for k in np.argsort(d_tip, kind="stable") if np.isfinite(d_tip[k])]
+    opposing = [k for k in touching if hand.FINGERTIPS[k] in (hand.THUMB_TIP, hand.INDEX_TIP)]
+    seeds = [int(i_tip[k]) for k in (opposing or touching[:2])]
     grow_from = points[seeds] if seeds else _bone_points(joints)
     order = seeds + np.argsort(cKDTree(grow_from).query(points)[0], kind="stable").tolist()
     picked: list[int] = []

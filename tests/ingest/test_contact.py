@@ -210,6 +210,32 @@ def test_surface_contacts_follow_the_touching_fingertips_not_the_brushing_finger
     assert gaps.min() >= opt.contact_spacing - 1e-9
 
 
+def test_surface_contacts_seed_at_thumb_and_index_not_at_a_curled_tip_held_on_the_part_below():
+    K, depth, joints = _plane_and_pinch()
+    # lifting held the hidden, curled middle fingertip at the body's face: nearer the surface than the index
+    joints[hand.MIDDLE_TIP] = (0.0, 0.04, 0.497)
+    opt = MiningOptions()
+    surface = contact.touching_surface(np.ones((200, 200), bool), depth, K, joints, opt)
+    uv = contact.surface_contact_points(surface, depth, K, joints, opt)
+    assert len(uv) == opt.num_contact_points
+    assert (uv[:, 1] < 100).all()  # on the cap, where the thumb and index pinch
+    tips = K.project(joints[[hand.THUMB_TIP, hand.INDEX_TIP]])
+    assert np.linalg.norm(uv[:2] - tips, axis=1).max() < 2.0
+
+
+def test_surface_contacts_of_a_hook_seed_at_the_two_touching_fingertips():
+    K, depth, joints = _plane_and_pinch()
+    joints[hand.THUMB_TIP, 2] = 0.45  # the thumb off the object
+    joints[hand.RING_TIP] = (0.01, 0.06, 0.496)  # ring and pinky tips hooked onto the body
+    joints[hand.PINKY_TIP] = (0.02, 0.06, 0.496)
+    joints[hand.INDEX_TIP, 2] = 0.48  # the index tip 2 cm off: not touching
+    opt = MiningOptions()
+    surface = contact.touching_surface(np.ones((200, 200), bool), depth, K, joints, opt)
+    uv = contact.surface_contact_points(surface, depth, K, joints, opt)
+    tips = K.project(joints[[hand.RING_TIP, hand.PINKY_TIP]])
+    assert np.linalg.norm(uv[:2] - tips, axis=1).max() < 2.0
+
+
 def test_surface_contacts_without_a_touching_tip_use_the_whole_hand():
     K, depth, joints = _plane_and_pinch()
     joints[[hand.THUMB_TIP, hand.INDEX_TIP], 2] = 0.45  # no tip within the contact distance: a hook
