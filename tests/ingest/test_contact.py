@@ -37,7 +37,7 @@ def _check_known_contact(c: drawn.DrawnClip, row, root):
     truth = c.contact_pixels(t_0)
     d = np.linalg.norm(src[:, None] - truth[None], axis=-1)
     assert len(src) == 5
-    # every point lies near a fixture contact, and two of them (the seeds: the tips nearest the surface) on one
+    # every point lies near a fixture contact, and two of them (the seeds: the thumb and index tips) on one
     assert (d.min(axis=0) < 1.0).sum() >= 2
     assert d.min(axis=1).max() < _NEAR * c.intrinsics.fx / drawn.OBJECT_DEPTH
     # the stored mask is the object, crop-sized; the stored crop shows the unoccluded object
