@@ -13,8 +13,11 @@ and MCPs (an adult palm is ≈ 3 cm thick), ``joint_depth_offset`` at the PIP/DI
 often *another* part of the hand: a curled finger in front of a knuckle, the back of the palm in front of
 fingers curled behind it. So (1) a joint whose pixel lies within ``finger_radius`` (in the image) of a
 phalanx that does not end at it, or, for a finger joint, on the palm (the hull of wrist, CMC and MCPs, grown
-by that radius), reads with the wider ``covered_sigma`` (dropping such readings did better on clean
-synthetic depth but worse with 3 mm depth and 2 px keypoint noise); (2) readings use a Cauchy loss, which
+by that radius), reads with the wider ``covered_sigma``, and wider still (``covered_behind_sigma``) for the
+joint behind its reading, since the part its pixel may show lies in front of it (a hook seen from the
+side: the pinky behind the ring and middle fingers); dropping such readings did better on clean synthetic
+depth but worse with 3 mm depth and 2 px keypoint noise, and the one-sided widening did better on both
+(mean joint error 16.6 → 15.3 mm clean, 20.5 → 18.6 mm noisy, 180 hands); (2) readings use a Cauchy loss, which
 stops listening to a reading that the skeleton (b, c) contradicts instead of bending the skeleton to it; (3)
 readings farther than ``depth_jump`` from the hand's median depth are dropped. When the joint's own pixel
 shows a non-hand surface in front of the nearby hand skin (the object the finger wraps behind), the joint is
@@ -97,6 +100,7 @@ class LiftOptions:
     depth_jump: float = 0.12  # a reading farther than this from the hand's median depth is dropped
     depth_sigma: float = 0.004  # tolerance of a depth reading
     covered_sigma: float = 0.02  # tolerance of a reading whose pixel may show another part of the hand
+    covered_behind_sigma: float = 0.04  # the same, for the joint behind the reading (that part is in front)
     bone_sigma: float = 0.08  # relative tolerance of a bone length against s × template
     scale_sigma: float = 0.15  # tolerance of log(hand size / template)
     planarity_sigma: float = 0.15  # triple product of a finger's unit phalanx directions
@@ -112,6 +116,7 @@ class _Observations:
     reading: np.ndarray  # (21,) m, joint-centre depth wanted by the reading (valid where ``read``)
     offset: np.ndarray  # (21,) m, joint centre behind the visible skin
     sigma: np.ndarray  # (21,) m, tolerance of each reading (wider where another part of the hand may show)
+    sigma_behind: np.ndarray  # (21,) m, the same for the joint lying behind its reading
     hidden: np.ndarray  # (21,) bool, own pixel shows a surface in front of the hand
     front: np.ndarray  # (21,) m, what bounds the joint from the front: its pixel's surface (0 = nothing)
     median: float  # m, the hand's median depth
@@ -185,10 +190,12 @@ def _observe(kps: np.ndarray, depth: np.ndarray, hand_mask: np.ndarray, K: Intri
                 front[j] = seen - opt.finger_radius
         if skin is not None and not hidden[j]:
             read[j], reading[j] = True, skin + offset[j]
-    sigma = np.where(_covered(kps, opt.finger_radius * K.fx / median), opt.covered_sigma, opt.depth_sigma)
+    covered = _covered(kps, opt.finger_radius * K.fx / median)
+    sigma = np.where(covered, opt.covered_sigma, opt.depth_sigma)
+    sigma_behind = np.where(covered, opt.covered_behind_sigma, opt.depth_sigma)
     rays = K.deproject(kps, np.ones(n))
     chirality = {"right": 1.0, "left": -1.0}[side]
-    return _Observations(rays, read, reading, offset, sigma, hidden, front, median, chirality)
+    return _Observations(rays, read, reading, offset, sigma, sigma_behind, hidden, front, median, chirality)
 
 
 _PHALANGES = np.array([(p, c) for p, c in hand.BONES if p != hand.WRIST])
@@ -289,7 +296,8 @@ def _residuals(x: np.ndarray, obs: _Observations, opt: LiftOptions) -> np.ndarra
     z, log_s = x[..., : hand.NUM_JOINTS], x[..., -1:]
     pts = obs.rays * z[..., None]
     # (a) depth: readings (Cauchy), hidden joints behind their occluder, nothing in front of a joint's pixel
-    reads = _robust((z[..., obs.read] - obs.reading[obs.read]) / obs.sigma[obs.read], "cauchy")
+    gap = z[..., obs.read] - obs.reading[obs.read]
+    reads = _robust(gap / np.where(gap > 0, obs.sigma_behind[obs.read], obs.sigma[obs.read]), "cauchy")
     seen = obs.front > 0
     wall = np.where(obs.hidden, obs.front + obs.offset, obs.front)
     behind = np.maximum(wall[seen] - z[..., seen], 0.0) / opt.depth_sigma

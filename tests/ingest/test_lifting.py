@@ -183,3 +183,18 @@ def test_a_finger_hidden_behind_the_object_under_other_skin_is_kept_behind_the_o
     assert (bounded[joints, 2] > z_obj - LiftOptions().finger_radius - 0.002).all()
     err, err_fooled = (np.linalg.norm(p[joints] - s.truth[joints], axis=1) for p in (bounded, fooled))
     assert err.max() < 0.5 * err_fooled.max()
+
+
+@pytest.mark.parametrize("flex", [0.3, 0.4])
+def test_a_finger_behind_another_finger_is_not_pulled_onto_it(flex):
+    # seen from the thumb's side, the middle finger lies 3-6 cm behind the index: its pixels show index skin
+    R = Rotation.from_euler("xyz", [70.0, 0.0, -100.0], degrees=True).as_matrix()
+    s = _render(_right_hand(flex, 0) @ R.T + np.array([0.0, 0.0, 0.45]), None, 0.0)
+    iu, iv = np.round(s.kps).astype(int).T
+    shown = s.depth[iv, iu]
+    behind = s.hand_mask[iv, iu] & (s.truth[:, 2] - shown > 0.03)
+    assert behind[list(hand.FINGERS["middle"])].sum() >= 2  # the fixture really stacks the fingers
+    lifted = lift_keypoints(s.kps, s.depth, s.hand_mask, K)
+    err = np.linalg.norm(lifted - s.truth, axis=1)
+    assert err.max() < 0.025, np.round(err * 1000)
+    assert (lifted[behind, 2] > shown[behind] + 0.015).all()  # kept behind the skin in front, not on it
