@@ -17,7 +17,7 @@ by that radius), reads with the wider ``covered_sigma``, and wider still (``cove
 joint behind its reading, since the part its pixel may show lies in front of it (a hook seen from the
 side: the pinky behind the ring and middle fingers); dropping such readings did better on clean synthetic
 depth but worse with 3 mm depth and 2 px keypoint noise, and the one-sided widening did better on both
-(mean joint error 16.6 → 15.3 mm clean, 20.5 → 18.6 mm noisy, 180 hands); (2) readings use a Cauchy loss, which
+(mean joint error over 180 synthetic hands 16.6 → 15.3 mm clean, 20.6 → 19.8 mm noisy); (2) readings use a Cauchy loss, which
 stops listening to a reading that the skeleton (b, c) contradicts instead of bending the skeleton to it; (3)
 readings farther than ``depth_jump`` from the hand's median depth are dropped. When the joint's own pixel
 shows a non-hand surface in front of the nearby hand skin (the object the finger wraps behind), the joint is
