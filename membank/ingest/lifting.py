@@ -6,30 +6,30 @@ joint, its depth ``z_j``, is unknown. :func:`lift_keypoints` solves the 21 depth
 ``s`` with :func:`scipy.optimize.least_squares`, every residual in units of its own tolerance:
 
 **(a) Depth.** A joint whose window (radius ≈ 6 % of the hand's 2-D box) holds hand-mask pixels with depth
-reads their median ``d_j`` and wants ``z_j = d_j + o_j``, σ = ``depth_sigma``: the joint centre is behind
-the visible skin by about half the hand's thickness there, ``o_j`` = ``palm_depth_offset`` at the wrist, CMC
-and MCPs (an adult palm is ≈ 3 cm thick), ``joint_depth_offset`` at the PIP/DIP/IP (a finger's radius),
-``tip_depth_offset`` at the tips (the tip point is near the end of the finger's skin). Such a reading is
-often *another* part of the hand: a curled finger in front of a knuckle, the back of the palm in front of
-fingers curled behind it. So (1) a joint whose pixel lies within ``finger_radius`` (in the image) of a
-phalanx that does not end at it, or, for a finger joint, on the palm (the hull of wrist, CMC and MCPs, grown
-by that radius), reads with the wider ``covered_sigma``, and wider still (``covered_behind_sigma``) for the
-joint behind its reading, since the part its pixel may show lies in front of it (a hook seen from the
-side: the pinky behind the ring and middle fingers); dropping such readings did better on clean synthetic
-depth but worse with 3 mm depth and 2 px keypoint noise, and the one-sided widening did better on both
-(mean joint error over 180 synthetic hands 16.6 → 15.3 mm clean, 20.6 → 19.8 mm noisy); (2) readings use a Cauchy loss, which
+reads their median ``d_j`` and wants ``z_j = d_j + o_j``, σ = ``depth_sigma``: the joint centre is behind the
+visible skin by about half the hand's thickness there, ``o_j`` = ``palm_depth_offset`` at the wrist, CMC and
+MCPs (an adult palm is ≈ 3 cm thick), ``joint_depth_offset`` at the PIP/DIP/IP (a finger's radius),
+``tip_depth_offset`` at the tips (the tip point is near the end of the finger's skin). Such a reading is often
+*another* part of the hand: a curled finger in front of a knuckle, the back of the palm in front of fingers
+curled behind it. So (1) a joint whose pixel lies within ``finger_radius`` (in the image) of a phalanx that
+does not end at it, or, for a finger joint, on the palm (the hull of wrist, CMC and MCPs, grown by that
+radius), reads with the wider ``covered_sigma``, and wider still (``covered_behind_sigma``) for the joint
+behind its reading, since the part its pixel may show lies in front of it (a hook seen from the side: the
+pinky behind the ring and middle fingers); dropping such readings did better on clean synthetic depth but
+worse with 3 mm depth and 2 px keypoint noise, and the one-sided widening did better on both (mean joint error
+over 180 synthetic hands 16.6 → 15.3 mm clean, 20.6 → 19.8 mm noisy); (2) readings use a Cauchy loss, which
 stops listening to a reading that the skeleton (b, c) contradicts instead of bending the skeleton to it; (3)
 readings farther than ``depth_jump`` from the hand's median depth are dropped. When the joint's own pixel
 shows a non-hand surface in front of the nearby hand skin (the object the finger wraps behind), the joint is
 *hidden*: no reading, and a one-sided residual keeps it at least ``o_j`` behind that surface; a joint on a
 hand pixel is likewise never in front of what its pixel shows (one-sided, soft-L1). A non-hand surface
-*behind* the nearby skin is ambiguous: the object under a finger whose 2-D joint is a little off the mask,
-or the object the finger is hidden behind while the nearby skin is another finger in front (a thumb across
-a pinky wrapped round a mug). Given ``object_mask``, such a joint on the grasped object is kept at most
-``finger_radius`` in front of it (the centre of a finger touching it); background bounds nothing (a 2-D
-joint off the finger's edge over the table would otherwise be pulled onto the table). Joints hidden
-behind the object thus land behind it at anatomical distances from their visible neighbours instead of on
-the occluder's face.
+*behind* the nearby skin is ambiguous: the object under a finger whose 2-D joint is a little off the mask, or
+the object the finger is hidden behind while the nearby skin is another finger in front (a thumb across a
+pinky wrapped round a mug). Given ``object_mask``, such a joint on the grasped object is kept at most
+``finger_radius`` in front of it (the centre of a finger touching it); background bounds nothing (a 2-D joint
+off the finger's edge over the table would otherwise be pulled onto the table). Joints hidden behind the
+object thus land behind it at anatomical distances from their visible neighbours instead of on the occluder's
+face.
 
 **(b) Bone lengths.** Each of the 20 :data:`membank.hand.BONES` and four palm links between knuckles
 (which fix the palm, i.e. the frame of the canonical gesture) should measure ``s ×`` an adult template
