@@ -3,8 +3,9 @@
 Renders (or reuses) synthetic HOI4D-layout clips, mines them with the ingest miner, and for every triplet
 lifts its contact-frame ``kps2D`` three ways: with the previous chain-placement lifting (:func:`baseline_lift`,
 kept here as the baseline only), with :func:`membank.ingest.lifting.lift_keypoints` given no object mask,
-and with it given the object's mask as the ingest miner does (joints whose pixel shows the object behind
-other skin are bounded by it). Against
+and with it given the object's pixels (every object index of the palette; the ingest miner passes the
+contacted object's component, the same in these one-object clips), so that joints whose pixel shows the
+object behind other skin are bounded by it. Against
 ``_truth/<clip>/truth.npz`` it prints, side by side:
 
 - per-joint 3-D error (mm): all joints, joints whose pixel shows their own hand, hidden joints (pixel shows
@@ -103,8 +104,9 @@ def _hands(root: Path):
         for row in contact.mine_clip(clip, opt).rows:
             t, side = row["contact_frame"], row["hand_side"]
             kps = np.asarray(row["keypoints_2d"], float)
-            mask = contact.hand_mask_of(clip.mask(t), clip.category.hand_index(side), kps, opt.hand_box_pad)
-            obj = np.isin(clip.mask(t), np.array(clip.category.object_indices, np.uint8))
+            palette = clip.mask(t)
+            mask = contact.hand_mask_of(palette, clip.category.hand_index(side), kps, opt.hand_box_pad)
+            obj = np.isin(palette, np.array(clip.category.object_indices, np.uint8))
             yield (cid.path, side, truth["grasp_type"], kps, clip.depth([t])[t], mask, clip.intrinsics,
                    np.asarray(truth["keypoints_3d"][t], float), obj)
 
