@@ -1,10 +1,13 @@
 """One grasp episode: scene → observation → gestures → decision → simulated SR3 → score.
 
 ``prepare_episode(task, scene, seed)`` builds everything a method is judged on, once: the scene, the
-observation (with the intended part's mask), the person's pointing and grasp gestures, and a physics
-snapshot. ``run_method(prepared, method, runtime)`` then runs one method (pipeline variant or baseline)
-on it: the decision, the execution from the snapshot, and the score. All methods of an episode see the
-same scene, gestures and noise, so their results are paired.
+observation (with the intended part's mask) and the person's pointing and grasp gestures.
+``run_methods(prepared, methods, runtime)`` then runs each method (pipeline variant or baseline) on it: the
+decision, the execution, and the score. All methods of an episode see the same scene, gestures and noise,
+so their results are paired. Each execution gets a world of its own, rebuilt from the episode's seed and
+checked against the prepared one: a PyBullet snapshot restored in the world an earlier method ran in
+keeps some of that run's solver state, and a method's outcome then depended on which methods ran before
+it (mug.handle/clutter/0: the oracle's grasp left the mug 1 cm elsewhere after the full pipeline ran).
 
 Randomness: one generator per episode, ``numpy.random.default_rng([seed, crc32(task), crc32(scene)])``;
 the scene draws from it first, then the gestures. Same (task, scene, seed) → same episode, in any
@@ -66,8 +69,10 @@ class PreparedEpisode:
         pointing, grasp: the two gestures (:class:`pipeline.observation.HandPose`, camera frame).
         target_cam: ``(3,)`` the point the person meant, camera frame.
         R_intended_cam: ``(3, 3)`` the intended gripper orientation, camera frame.
-        state: PyBullet snapshot id of the settled scene with the robot at home.
         candidate_seed: seed for the grasp candidate sampler.
+        scene_config: the :class:`pipeline.sim.scenes.SceneConfig` the scene was built with (None = default),
+            to rebuild it for each execution.
+        executed: the world of the latest execution (:func:`execute`), None before the first.
     """
 
     task: Task
@@ -80,9 +85,10 @@ class PreparedEpisode:
     grasp: object
     target_cam: np.ndarray
     R_intended_cam: np.ndarray
-    state: int
     candidate_seed: int
+    scene_config: object | None = None
     timings: dict[str, float] = field(default_factory=dict)
+    executed: object | None = None
 
     @property
     def key(self) -> str:
@@ -90,6 +96,8 @@ class PreparedEpisode:
 
     def close(self) -> None:
         self.scene.close()
+        if self.executed is not None:
+            self.executed.close()
 
 
 def _target_pixel(mask: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -105,8 +113,6 @@ def _target_pixel(mask: np.ndarray, rng: np.random.Generator) -> np.ndarray:
 def prepare_episode(task: Task, scene_kind: str, seed: int, config: EpisodeConfig | None = None,
                     scene_config=None) -> PreparedEpisode:
     """Build the episode's scene, observation and gestures (see the module docstring)."""
-    import pybullet as p
-
     from pipeline.sim.hand_model import HandModel
     from pipeline.sim.scenes import build_scene
 
@@ -131,11 +137,10 @@ def prepare_episode(task: Task, scene_kind: str, seed: int, config: EpisodeConfi
         radius = next((g.radius for g in scene.target.model.grasps if g.part == task.part), None)
         grasp = grasp_gesture(model, task.grasp_type, R_base, target_base + np.asarray(GRASP_SHOW_OFFSET),
                               T_base_cam, K, rng, cfg.noise, side=cfg.side, radius=radius)
-        state = p.saveState(physicsClientId=scene.client)
         timings = {"scene": t1 - t0, "render": t2 - t1, "gestures": time.perf_counter() - t2}
         return PreparedEpisode(
             task, scene_kind, seed, scene, obs, part_mask, pointing, grasp, target_cam,
-            T_base_cam[:3, :3].T @ R_base, state, int(rng.integers(2**31)), timings,
+            T_base_cam[:3, :3].T @ R_base, int(rng.integers(2**31)), scene_config, timings,
         )
     except BaseException:
         scene.close()
@@ -181,15 +186,31 @@ def _finger_parts(scene) -> tuple[set[int], set[int]]:
     return out[0], out[1]
 
 
-def execute(prep: PreparedEpisode, grasp, min_lift: float = 0.10) -> dict:
-    """Run ``grasp`` (camera frame) on the simulated SR3 from the episode's snapshot; the scoring facts."""
-    import pybullet as p
+def fresh_world(prep: PreparedEpisode):
+    """The episode's scene built again in a new PyBullet client, as it was when prepared.
 
+    Raises ``RuntimeError`` when the rebuilt objects do not stand exactly where the prepared ones do (the
+    methods' results would not be paired)."""
+    from pipeline.sim.scenes import build_scene
+
+    world = build_scene(prep.task, prep.scene_kind, episode_rng(prep.task.name, prep.scene_kind, prep.seed),
+                        prep.scene_config)
+    if not all(np.array_equal(a.pose(), b.pose()) for a, b in zip(world.objects, prep.scene.objects, strict=True)):
+        world.close()
+        raise RuntimeError(f"episode {prep.key}: the rebuilt scene differs from the prepared one")
+    return world
+
+
+def execute(prep: PreparedEpisode, grasp, min_lift: float = 0.10) -> dict:
+    """Run ``grasp`` (camera frame) on the simulated SR3 in a fresh copy of the episode's world (kept as
+    ``prep.executed`` until the next execution); the scoring facts."""
     from pipeline.robot import sr3
     from pipeline.robot.execute import ExecuteConfig, execute_grasp
 
-    scene = prep.scene
-    p.restoreState(stateId=prep.state, physicsClientId=scene.client)
+    if prep.executed is not None:
+        prep.executed.close()
+        prep.executed = None
+    scene = prep.executed = fresh_world(prep)
     scene.robot.reset(sr3.HOME_Q, scene.robot.geometry.max_width)
     target = scene.target
     result = execute_grasp(scene.robot, scene.robot.gripper, grasp, prep.observation.T_base_cam,
@@ -235,8 +256,8 @@ def score(prep: PreparedEpisode, method: str, decided: MethodDecision, min_lift:
 
 
 def after_image(prep: PreparedEpisode) -> np.ndarray:
-    """``(H, W, 3)`` uint8 the camera's view now (after the last execution)."""
-    return prep.scene.render().rgb
+    """``(H, W, 3)`` uint8 the camera's view after the latest execution (before any: the prepared scene)."""
+    return (prep.executed or prep.scene).render().rgb
 
 
 def write_rrd(path: str | Path, prep: PreparedEpisode, record: EpisodeRecord, decided: MethodDecision,

@@ -235,9 +235,6 @@ def build_scene(task: Task, kind: str, rng: np.random.Generator, config: SceneCo
     client = p.connect(p.DIRECT)
     try:
         p.setGravity(0, 0, -9.81, physicsClientId=client)
-        # Methods are executed one after another from one saved state; restoreState does not reset the
-        # broadphase's pair cache, whose order (and so the solver's) would otherwise carry the earlier runs.
-        p.setPhysicsEngineParameter(deterministicOverlappingPairs=1, physicsClientId=client)
         table = _table(client)
         camera = Camera.look_at(cfg.intrinsics, CAMERA_EYE, CAMERA_TARGET)
         robot = None

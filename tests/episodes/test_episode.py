@@ -20,7 +20,7 @@ def _run(bank, methods, task="mug.handle", scene="single", seed=2):
 
 
 def test_episode_is_deterministic_scored_and_order_free(tiny_bank):
-    # Same episode twice; the second time another method runs first on the same physics snapshot.
+    # Same episode twice; the second time another method runs first.
     prep_a, a = _run(tiny_bank, ["random_point"])
     prep_b, b = _run(tiny_bank, ["oracle", "random_point"])
     assert np.array_equal(prep_a.observation.color, prep_b.observation.color)
@@ -31,6 +31,28 @@ def test_episode_is_deterministic_scored_and_order_free(tiny_bank):
     assert a.outcome in OUTCOMES and a.point is not None
     assert a.success == (a.outcome == "success")
     assert a.success <= (a.lifted and a.part_contact)
+
+
+def test_every_execution_starts_from_the_prepared_world(tiny_bank):
+    # Restoring a snapshot in the world an earlier grasp ran in kept some of that run's solver state: on
+    # this cluttered episode the oracle's grasp left the scene differently after a random point's grasp.
+    from pipeline.sim.episode import after_image, execute
+
+    prep = prepare_episode(load_tasks()["mug.handle"], "clutter", 0)
+    try:
+        runtime = Runtime(tiny_bank)
+        oracle = runtime.decide(prep, METHODS["oracle"]).grasp
+        other = runtime.decide(prep, METHODS["random_point"]).grasp
+        assert oracle is not None and other is not None
+        first = execute(prep, oracle)
+        image = after_image(prep)
+        execute(prep, other)
+        again = execute(prep, oracle)
+        assert first["outcome"] == again["outcome"]
+        assert np.array_equal(image, after_image(prep))
+        assert not np.array_equal(image, prep.scene.render().rgb)  # the prepared world itself never runs
+    finally:
+        prep.close()
 
 
 def test_episode_cli_writes_a_readable_rrd(tiny_bank, tmp_path):
