@@ -223,6 +223,22 @@ def test_surface_contacts_seed_at_thumb_and_index_not_at_a_curled_tip_held_on_th
     assert np.linalg.norm(uv[:2] - tips, axis=1).max() < 2.0
 
 
+def test_surface_contacts_grow_between_thumb_and_index_not_past_the_thumb_onto_the_part_below():
+    K, depth, joints = _plane_and_pinch()
+    surface = np.zeros((200, 200), bool)
+    surface[72:100, 87:113] = True  # the touched cap, 2.6 × 2.8 cm
+    surface[100:140, 60:140] = True  # the neck and shoulder below it, touched by the thumb's side
+    joints[hand.THUMB_TIP] = K.deproject(np.array([[95.0, 98.0]]), np.array([0.492]))[0]  # at the cap's lower edge
+    joints[hand.INDEX_TIP] = K.deproject(np.array([[108.0, 74.0]]), np.array([0.492]))[0]  # across the cap
+    opt = MiningOptions()
+    uv = contact.surface_contact_points(surface, depth, K, joints, opt)
+    assert len(uv) == opt.num_contact_points
+    assert (uv[:, 1] < 100).all()  # nearest either tip, one point went 1 cm below the thumb
+    xyz = K.deproject(uv, 0.5)
+    gaps = np.linalg.norm(xyz[:, None] - xyz[None], axis=-1)[np.triu_indices(len(uv), 1)]
+    assert gaps.min() >= opt.contact_spacing - 1e-9
+
+
 def test_surface_contacts_of_a_hook_seed_at_the_two_touching_fingertips():
     K, depth, joints = _plane_and_pinch()
     joints[hand.THUMB_TIP, 2] = 0.45  # the thumb off the object
