@@ -2,8 +2,9 @@
 
 For every category of the synthetic world (``--seeds`` scenes each, built by pipeline.sim.scenes), the
 scene is rendered by its static camera, candidates come from ``pipeline.candidates.generate_candidates``
-(default config, the object's mask for seeds), and the best ``--top-k`` are executed one after the other
-(the scene restored in between) until one lifts the object ≥ 10 cm with both fingers on it.
+(default config, the object's mask for seeds), and the best ``--top-k`` are executed one after the other,
+each in the scene rebuilt afresh (``pipeline.sim.scenes.rebuild_scene``), until one lifts the object ≥ 10 cm
+with both fingers on it.
 
 Side by side, the baseline: one top-down grasp at the object's visible centroid with the fingers across
 its narrowest horizontal extent (what a pipeline without a generator would try).
@@ -48,14 +49,12 @@ def baseline_grasp(obs, mask):
     return g.transformed(np.linalg.inv(T))
 
 
-def run_scene(task, rng, top_k: int, kind: str = "single") -> dict:
-    import pybullet as p
-
+def run_scene(task, seed: int, top_k: int, kind: str = "single") -> dict:
     from pipeline.candidates import generate_candidates
     from pipeline.robot.execute import execute_grasp
-    from pipeline.sim.scenes import build_scene
+    from pipeline.sim.scenes import build_scene, rebuild_scene
 
-    scene = build_scene(task, kind, rng)
+    scene = build_scene(task, kind, np.random.default_rng(seed))
     try:
         obs, frame = scene.observe()
         mask = scene.target.mask(frame.body)
@@ -63,29 +62,30 @@ def run_scene(task, rng, top_k: int, kind: str = "single") -> dict:
         cands = generate_candidates(obs, object_mask=mask)
         t_cand = time.perf_counter() - t0
         timing = cands[0].extras.get("timing", {}) if cands else {}
-        robot = scene.robot
-        state = p.saveState(physicsClientId=scene.client)
 
-        def height() -> float:
-            return float(scene.target.pose()[2, 3])
-
-        def attempt(grasp) -> str:
-            result = execute_grasp(robot, robot.gripper, grasp, obs.T_base_cam, object_height=height)
-            # In clutter the lifted object must be the target.
-            if result.success and robot.held_body() != scene.target.body_id:
-                return "wrong_object"
-            return result.outcome
+        def attempt(grasp) -> tuple[str, float]:
+            world = rebuild_scene(scene, kind, np.random.default_rng(seed))
+            try:
+                robot, target = world.robot, world.target
+                t0 = time.perf_counter()
+                result = execute_grasp(robot, robot.gripper, grasp, obs.T_base_cam,
+                                       object_height=lambda: float(target.pose()[2, 3]))
+                seconds = time.perf_counter() - t0
+                # In clutter the lifted object must be the target.
+                if result.success and robot.held_body() != target.body_id:
+                    return "wrong_object", seconds
+                return result.outcome, seconds
+            finally:
+                world.close()
 
         outcomes, t_exec = [], []
         for g in cands[:top_k]:
-            scene.robot.restore(state)
-            t0 = time.perf_counter()
-            outcomes.append(attempt(g))
-            t_exec.append(time.perf_counter() - t0)
-            if outcomes[-1] == "success":
+            outcome, seconds = attempt(g)
+            outcomes.append(outcome)
+            t_exec.append(seconds)
+            if outcome == "success":
                 break
-        scene.robot.restore(state)
-        base = attempt(baseline_grasp(obs, mask))
+        base, _ = attempt(baseline_grasp(obs, mask))
         return {
             "category": task.category, "candidates": len(cands), "seconds_candidates": t_cand,
             "seconds_cloud": timing.get("cloud"), "seconds_sample": timing.get("sample"),
@@ -117,7 +117,7 @@ def main() -> None:
     print(f"{head[0]:16s} {head[1]:>5s} {head[2]:>8s} {head[3]:>8s} {head[4]:>6s} {head[5]:>6s}  {head[6]:10s}")
     for cat in wanted:
         for seed in range(args.seeds):
-            r = run_scene(by_category[cat], np.random.default_rng(1000 + seed), args.top_k, args.kind)
+            r = run_scene(by_category[cat], 1000 + seed, args.top_k, args.kind)
             rows.append(r)
             first = str(r["first_success"]) if r["first_success"] else "-"
             per = f"{r['seconds_per_attempt']:.2f}" if r["seconds_per_attempt"] else "-"

@@ -187,18 +187,12 @@ def _finger_parts(scene) -> tuple[set[int], set[int]]:
 
 
 def fresh_world(prep: PreparedEpisode):
-    """The episode's scene built again in a new PyBullet client, as it was when prepared.
+    """The episode's scene built again in a new PyBullet client, as it was when prepared
+    (:func:`pipeline.sim.scenes.rebuild_scene`)."""
+    from pipeline.sim.scenes import rebuild_scene
 
-    Raises ``RuntimeError`` when the rebuilt objects do not stand exactly where the prepared ones do (the
-    methods' results would not be paired)."""
-    from pipeline.sim.scenes import build_scene
-
-    world = build_scene(prep.task, prep.scene_kind, episode_rng(prep.task.name, prep.scene_kind, prep.seed),
-                        prep.scene_config)
-    if not all(np.array_equal(a.pose(), b.pose()) for a, b in zip(world.objects, prep.scene.objects, strict=True)):
-        world.close()
-        raise RuntimeError(f"episode {prep.key}: the rebuilt scene differs from the prepared one")
-    return world
+    rng = episode_rng(prep.task.name, prep.scene_kind, prep.seed)
+    return rebuild_scene(prep.scene, prep.scene_kind, rng, prep.scene_config)
 
 
 def execute(prep: PreparedEpisode, grasp, min_lift: float = 0.10) -> dict:

@@ -268,3 +268,21 @@ def build_scene(task: Task, kind: str, rng: np.random.Generator, config: SceneCo
     except BaseException:
         p.disconnect(client)
         raise
+
+
+def rebuild_scene(scene: Scene, kind: str, rng: np.random.Generator, config: SceneConfig | None = None) -> Scene:
+    """``scene`` built again in a new PyBullet client: :func:`build_scene` with ``rng`` in the state the
+    original build started from. For executing several grasps from one scene: each in a world of its own,
+    since ``restoreState`` in a world a grasp already ran in keeps some of that run's solver state.
+
+    Raises ``RuntimeError`` when the rebuilt objects do not stand exactly where ``scene``'s do (a
+    generator in another state, or a nondeterministic build).
+    """
+    world = build_scene(scene.task, kind, rng, config)
+    if len(world.objects) != len(scene.objects) or not all(
+        np.array_equal(a.pose(), b.pose()) for a, b in zip(world.objects, scene.objects, strict=False)
+    ):
+        world.close()
+        raise RuntimeError(f"the rebuilt {kind} scene for task {scene.task.name!r} differs from the original")
+    return world
+
