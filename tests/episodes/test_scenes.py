@@ -6,7 +6,7 @@ import pytest
 pytest.importorskip("pybullet")
 pytest.importorskip("pipeline.sim.objects")
 
-from pipeline.sim.scenes import SceneConfig, build_scene  # noqa: E402
+from pipeline.sim.scenes import SceneConfig, build_scene, rebuild_scene  # noqa: E402
 from pipeline.sim.tasks import load_tasks  # noqa: E402
 
 NO_ROBOT = SceneConfig(with_robot=False)
@@ -47,3 +47,19 @@ def test_single_scene_and_bad_kind():
         s.close()
     with pytest.raises(ValueError, match="scene kind"):
         build_scene(task, "kitchen", np.random.default_rng(1), NO_ROBOT)
+
+
+def test_rebuild_scene_gives_a_new_client_with_the_same_world_or_refuses():
+    task = load_tasks()["bottle.cap"]
+    a = build_scene(task, "clutter", np.random.default_rng(3), NO_ROBOT)
+    try:
+        b = rebuild_scene(a, "clutter", np.random.default_rng(3), NO_ROBOT)
+        try:
+            assert b.client != a.client and np.array_equal(poses(a), poses(b))
+        finally:
+            b.close()
+        with pytest.raises(RuntimeError, match="differs from the original"):
+            rebuild_scene(a, "clutter", np.random.default_rng(4), NO_ROBOT)
+    finally:
+        a.close()
+
