@@ -285,4 +285,3 @@ def rebuild_scene(scene: Scene, kind: str, rng: np.random.Generator, config: Sce
         world.close()
         raise RuntimeError(f"the rebuilt {kind} scene for task {scene.task.name!r} differs from the original")
     return world
-

@@ -62,4 +62,3 @@ def test_rebuild_scene_gives_a_new_client_with_the_same_world_or_refuses():
             rebuild_scene(a, "clutter", np.random.default_rng(4), NO_ROBOT)
     finally:
         a.close()
-
