@@ -186,25 +186,19 @@ def _finger_parts(scene) -> tuple[set[int], set[int]]:
     return out[0], out[1]
 
 
-def fresh_world(prep: PreparedEpisode):
-    """The episode's scene built again in a new PyBullet client, as it was when prepared
-    (:func:`pipeline.sim.scenes.rebuild_scene`)."""
-    from pipeline.sim.scenes import rebuild_scene
-
-    rng = episode_rng(prep.task.name, prep.scene_kind, prep.seed)
-    return rebuild_scene(prep.scene, prep.scene_kind, rng, prep.scene_config)
-
-
 def execute(prep: PreparedEpisode, grasp, min_lift: float = 0.10) -> dict:
-    """Run ``grasp`` (camera frame) on the simulated SR3 in a fresh copy of the episode's world (kept as
-    ``prep.executed`` until the next execution); the scoring facts."""
+    """Run ``grasp`` (camera frame) on the simulated SR3 in a fresh copy of the episode's world
+    (:func:`pipeline.sim.scenes.rebuild_scene`, kept as ``prep.executed`` until the next execution); the
+    scoring facts."""
     from pipeline.robot import sr3
     from pipeline.robot.execute import ExecuteConfig, execute_grasp
+    from pipeline.sim.scenes import rebuild_scene
 
     if prep.executed is not None:
         prep.executed.close()
         prep.executed = None
-    scene = prep.executed = fresh_world(prep)
+    rng = episode_rng(prep.task.name, prep.scene_kind, prep.seed)
+    scene = prep.executed = rebuild_scene(prep.scene, prep.scene_kind, rng, prep.scene_config)
     scene.robot.reset(sr3.HOME_Q, scene.robot.geometry.max_width)
     target = scene.target
     result = execute_grasp(scene.robot, scene.robot.gripper, grasp, prep.observation.T_base_cam,

@@ -210,7 +210,8 @@ def _in_workspace(obj, margin: float = 0.04) -> bool:
     )
 
 
-def build_scene(task: Task, kind: str, rng: np.random.Generator, config: SceneConfig | None = None) -> Scene:
+def build_scene(task: Task, kind: str, rng: np.random.Generator, config: SceneConfig | None = None,
+                accept_try: int | None = None) -> Scene:
     """A seeded scene for ``task``: objects sampled, placed, settled, the intended part in view.
 
     Args:
@@ -218,6 +219,8 @@ def build_scene(task: Task, kind: str, rng: np.random.Generator, config: SceneCo
         kind: 'single' | 'clutter'.
         rng: the episode's generator (all sampling comes from it).
         config: scene knobs.
+        accept_try: take the layout of this try without rendering it to check the part is in view (a
+            rebuild, :func:`rebuild_scene`, that knows which try the original took); None = check each.
 
     Raises:
         ValueError: unknown kind; RuntimeError when no layout in :data:`MAX_LAYOUT_TRIES` shows the part.
@@ -256,7 +259,10 @@ def build_scene(task: Task, kind: str, rng: np.random.Generator, config: SceneCo
             for _ in range(int(SETTLE_SECONDS * 240)):
                 p.stepSimulation(physicsClientId=client)
             scene = Scene(client, camera, task, objects[0], objects, robot, table, attempt)
-            if _upright(objects[0]) and _in_workspace(objects[0]):
+            if accept_try is not None:
+                if attempt == accept_try:
+                    return scene
+            elif _upright(objects[0]) and _in_workspace(objects[0]):
                 frame = scene.render()
                 if int(scene.part_mask(frame).sum()) >= cfg.min_visible_part_pixels:
                     return scene
@@ -278,7 +284,7 @@ def rebuild_scene(scene: Scene, kind: str, rng: np.random.Generator, config: Sce
     Raises ``RuntimeError`` when the rebuilt objects do not stand exactly where ``scene``'s do (a
     generator in another state, or a nondeterministic build).
     """
-    world = build_scene(scene.task, kind, rng, config)
+    world = build_scene(scene.task, kind, rng, config, accept_try=scene.tries)
     if len(world.objects) != len(scene.objects) or not all(
         np.array_equal(a.pose(), b.pose()) for a, b in zip(world.objects, scene.objects, strict=False)
     ):
