@@ -57,6 +57,8 @@ BONES: tuple[tuple[int, int], ...] = tuple(
 # Below this, a reference length or cross product counts as zero (metres, or any unit: the
 # check is relative to the hand's own size).
 _DEGENERATE_REL_EPS = 1e-6
+# Below this length of the summed bend vector (≈ 2 sin(θ/2) for a bend θ) a finger counts as straight.
+_STRAIGHT_CURL = 0.05
 
 
 def validate(keypoints: np.ndarray) -> np.ndarray:
@@ -162,6 +164,29 @@ def bone_lengths(keypoints: np.ndarray) -> np.ndarray:
     kp = validate(keypoints)
     parents, children = np.array(BONES).T
     return np.linalg.norm(kp[..., children, :] - kp[..., parents, :], axis=-1)
+
+
+def palmar_directions(keypoints: np.ndarray) -> np.ndarray:
+    """``(20, 3)`` unit vectors, one per bone of :data:`BONES` (same order and frame as ``keypoints``
+    ``(21, 3)``): perpendicular to the bone, towards the side its finger curls to, the palmar side.
+
+    From the finger's own bends at its two distal joints (PIP and DIP; the thumb's MCP and IP), so no
+    chirality or palm normal is needed: a finger flexes towards its palm. Zero for the bones of a
+    finger held straight (less than about 3° of bend), which has no curl to tell its sides by."""
+    kp = validate(keypoints)
+    if kp.shape != (NUM_JOINTS, 3):
+        raise ValueError(f"palmar_directions takes one hand (21, 3), got {kp.shape}")
+    out = np.zeros((len(BONES), 3))
+    for b, chain in enumerate(FINGERS.values()):
+        points = kp[[WRIST, *chain]]
+        steps = np.diff(points, axis=0)
+        units = steps / np.maximum(np.linalg.norm(steps, axis=1, keepdims=True), np.finfo(float).tiny)
+        curl = units[3] - units[1]  # the sum of the bends at the two distal joints
+        across = curl - (units @ curl)[:, None] * units
+        norms = np.linalg.norm(across, axis=1)
+        straight = np.linalg.norm(curl) < _STRAIGHT_CURL
+        out[4 * b: 4 * b + 4] = 0.0 if straight else across / np.maximum(norms, np.finfo(float).tiny)[:, None]
+    return out
 
 
 def _left_mask(sides: HandSide | np.ndarray | list[str], n: int) -> np.ndarray:

@@ -98,3 +98,22 @@ def test_bone_lengths_survive_rigid_motion_and_mirroring(seed, R):
     kp = _hand(seed)
     np.testing.assert_allclose(hand.bone_lengths(hand.mirror(kp @ R.T)), hand.bone_lengths(kp), atol=1e-12)
     assert len(hand.BONES) == 20
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=seeds, R=rotations)
+def test_palmar_directions_are_unit_normals_of_the_bones_that_turn_with_the_hand_and_its_mirror(seed, R):
+    kp = _hand(seed)
+    kp[list(hand.FINGERS["pinky"])] = kp[hand.PINKY_MCP] + np.outer([0.0, 1.0, 2.0, 3.0], [0.025, 0.01, 0.0])
+    out = hand.palmar_directions(kp)
+    parents, children = np.array(hand.BONES).T
+    bones = kp[children] - kp[parents]
+    curled = np.linalg.norm(out, axis=1) > 0
+    assert not curled[16:].any()  # the straight pinky has no palmar side to tell
+    np.testing.assert_allclose(np.linalg.norm(out[curled], axis=1), 1.0, atol=1e-9)
+    np.testing.assert_allclose(np.einsum("bk,bk->b", out, bones), 0.0, atol=1e-12)
+    np.testing.assert_allclose(hand.palmar_directions(kp @ R.T), out @ R.T, atol=1e-9)
+    np.testing.assert_allclose(hand.palmar_directions(hand.mirror(kp)), out * [-1.0, 1.0, 1.0], atol=1e-12)
+
+    with pytest.raises(ValueError, match="one hand"):
+        hand.palmar_directions(np.zeros((2, 21, 3)))

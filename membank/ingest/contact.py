@@ -28,10 +28,10 @@ Grasp → Pickup → carry …, see :func:`membank.ingest.hoi4d.actions.interact
 5. **Contact points on the unoccluded surface** (:func:`touching_surface`, :func:`surface_contact_points`):
    ``t_0`` shows the faces the fingers hid at ``t_c``. The object's pixels there within
    ``contact_distance`` of the carried skeleton's bones are the touched surface and their majority
-   palette index the part; the points are seeded where the thumb and index tips touch it (where
-   neither does, a hook, the two fingertips nearest the surface) and grown from the segment joining the
-   seeds, closest first, ``contact_spacing`` apart. Every point is then snapped onto the part's mask at
-   ``t_0`` (the object's, where the palette has one index).
+   palette index the part; the points are seeded where the thumb and index tips touch it and grown
+   from the segment joining the seeds, closest first, ``contact_spacing`` apart (where neither tip
+   touches, a hook, grown from the bones, the palmar side first). Every point is then snapped onto the
+   part's mask at ``t_0`` (the object's, where the palette has one index).
 6. **Crop** ``t_0`` square around the object (side = ``crop_scale`` × the box's longer side, at least
    ``min_crop_fraction`` of the frame height; may pass the border: zero padding), resized to
    ``crop_size``; contact points are expressed in the stored crop's pixels.
@@ -506,38 +506,58 @@ def touching_surface(component: np.ndarray, depth: np.ndarray, K: Intrinsics, jo
     return out
 
 
+def on_palm_side(points: np.ndarray, joints: np.ndarray) -> np.ndarray:
+    """``(n,)`` bool: whether each of ``points`` ``(n, 3)`` lies on the palmar side of the bone of ``joints``
+    ``(21, 3)`` nearest it (same frame; :func:`membank.hand.palmar_directions`). False beside a straight
+    finger's bones."""
+    parents, children = np.array(hand.BONES).T
+    start, bone = joints[parents], joints[children] - joints[parents]
+    t = np.clip(np.einsum("nbk,bk->nb", points[:, None] - start, bone) / (bone**2).sum(axis=1), 0.0, 1.0)
+    offsets = points[:, None] - (start + t[..., None] * bone)
+    nearest = np.argmin((offsets**2).sum(axis=2), axis=1)
+    rows = np.arange(len(points))
+    return np.einsum("nk,nk->n", offsets[rows, nearest], hand.palmar_directions(joints)[nearest]) > 0.0
+
+
 def surface_contact_points(surface: np.ndarray, depth: np.ndarray, K: Intrinsics, joints: np.ndarray,
                            opt: MiningOptions) -> np.ndarray:
     """``(k, 2)`` contact pixels (u, v) on ``surface`` (:func:`touching_surface`), k ≤ num_contact_points.
 
-    Seeds: the surface pixels nearest (in 3-D) the thumb and index tips of ``joints`` ``(21, 3)`` that lie
-    within ``opt.contact_distance``; where neither does (a hook grasp), those of the two fingertips nearest
-    the surface within that distance. Then the surface pixels nearest (in 3-D) the segment joining the two
-    seeds (the seed, where one; the bones, where no fingertip touches), closest first, each at least
-    ``opt.contact_spacing`` from those taken: a grasp holds its part between the opposing digits, and a
-    thumb at the lower edge of a pinched bottle cap has the neck as near as the cap around it, while only
-    the cap lies towards the index (nearest either seed put a point on the neck there; over 180 synthetic
-    clips 895 of 896 points on the grasped part against 894, over 120 others 594 of 598 against 593). The
-    grasp is where the fingertips are: the fingers curled out of a pinch's way brush the part below (a
-    bottle's shoulder under a pinched cap, a kettle's body around its lid); HOI4D's palette rarely tells
-    such parts apart. Thumb and index because they are the opposing pair of every grasp but the hook
-    (pinch, tripod, lateral, power), and the digits an egocentric camera sees best: the others curl behind
-    the object, where lifting bounds their depth rather than reads it (over 180 synthetic clips a lifted
-    tip was > 3 cm off for 3 % of thumbs, 6 % of index fingers, 13–19 % of the others), and such a tip
-    held at the object's face would seed the brushed part (seeding the two nearest tips put 9 of 871
-    points off the grasped part there, thumb and index 1). Growing from the seeds, not farthest-point
-    sampling the band, for the same reason: the edge of the band is where the brushed part begins."""
+    Where the thumb or index tip of ``joints`` ``(21, 3)`` lies within ``opt.contact_distance`` of the
+    surface (in 3-D), the surface pixels nearest those tips are the seeds, and the points grow from the
+    segment joining them (the seed, where one): the surface pixels nearest it, closest first, each at
+    least ``opt.contact_spacing`` from those taken. A grasp holds its part between the opposing digits,
+    and a thumb at the lower edge of a pinched bottle cap has the neck as near as the cap around it,
+    while only the cap lies towards the index. The grasp is where the fingertips are: the fingers curled
+    out of a pinch's way brush the part below (a bottle's shoulder under a pinched cap, a kettle's body
+    around its lid); HOI4D's palette rarely tells such parts apart. Thumb and index because they are the
+    opposing pair of every grasp but the hook (pinch, tripod, lateral, power), and the digits an
+    egocentric camera sees best: the others curl behind the object, where lifting bounds their depth
+    rather than reads it (over 180 synthetic clips a lifted tip was > 3 cm off for 3 % of thumbs, 6 % of
+    index fingers, 13–19 % of the others).
+
+    Where neither touches (a hook, a power grasp with the thumb off the surface), no seed: the points
+    grow from the bones, those on the palmar side of their nearest bone (:func:`on_palm_side`) first.
+    A hand holds on the inside of its curl; the part seen at its back is one the fingers pass (a mug's
+    body behind the loop a hook goes through, a knife's blade beyond the little finger). Seeding at the
+    other fingers' tips there put points on the brushed part (over 300 synthetic clips 5 of 1458 points
+    off the grasped part, none with this rule, which also moved the median error from 4.4 to 3.7 px).
+    Growing from seeds or bones, not farthest-point sampling the band, for the same reason: the edge of
+    the band is where the brushed part begins."""
     from scipy.spatial import cKDTree
 
     vs, us = np.nonzero(surface)
     pool = np.stack([us, vs], axis=1).astype(float)
     points = K.deproject(pool, depth[vs, us])
-    d_tip, i_tip = cKDTree(points).query(joints[list(hand.FINGERTIPS)], distance_upper_bound=opt.contact_distance)
-    touching = [k for k in np.argsort(d_tip, kind="stable") if np.isfinite(d_tip[k])]
-    opposing = [k for k in touching if hand.FINGERTIPS[k] in (hand.THUMB_TIP, hand.INDEX_TIP)]
-    seeds = [int(i_tip[k]) for k in (opposing or touching[:2])]
-    grow_from = _segment_points(points[seeds[0]], points[seeds[-1]]) if seeds else _bone_points(joints)
-    order = seeds + np.argsort(cKDTree(grow_from).query(points)[0], kind="stable").tolist()
+    d_tip, i_tip = cKDTree(points).query(joints[[hand.THUMB_TIP, hand.INDEX_TIP]],
+                                         distance_upper_bound=opt.contact_distance)
+    seeds = [int(i_tip[k]) for k in np.argsort(d_tip, kind="stable") if np.isfinite(d_tip[k])]
+    if seeds:
+        distance = cKDTree(_segment_points(points[seeds[0]], points[seeds[-1]])).query(points)[0]
+        order = seeds + np.argsort(distance, kind="stable").tolist()
+    else:
+        distance = cKDTree(_bone_points(joints)).query(points)[0]
+        order = np.lexsort((distance, ~on_palm_side(points, joints))).tolist()
     picked: list[int] = []
     for i in order:
         if len(picked) == opt.num_contact_points:

@@ -239,17 +239,43 @@ def test_surface_contacts_grow_between_thumb_and_index_not_past_the_thumb_onto_t
     assert gaps.min() >= opt.contact_spacing - 1e-9
 
 
-def test_surface_contacts_of_a_hook_seed_at_the_two_touching_fingertips():
-    K, depth, joints = _plane_and_pinch()
-    joints[hand.THUMB_TIP, 2] = 0.45  # the thumb off the object
-    joints[hand.RING_TIP] = (0.01, 0.06, 0.496)  # ring and pinky tips hooked onto the body
-    joints[hand.PINKY_TIP] = (0.02, 0.06, 0.496)
-    joints[hand.INDEX_TIP, 2] = 0.48  # the index tip 2 cm off: not touching
+def _hook_through_a_loop():
+    """A hook seen from the palm's side: four fingers along +y 0.5 m away, proximal phalanges straight, the
+    middle and distal phalanges curled towards the camera (the palm side) round a bar 12 mm in front of the
+    proximal phalanges (v < 110); behind them, 5 mm off, the body the fingers pass (v ≥ 110). The thumb is
+    off the object, and no fingertip is within the contact distance of either."""
+    from membank.camera import Intrinsics
+
+    K = Intrinsics(500.0, 500.0, 99.5, 99.5, 200, 200)
+    depth = np.full((200, 200), 0.5, np.float32)
+    surface = np.zeros((200, 200), bool)
+    surface[90:110, 80:120], depth[90:110, 80:120] = True, 0.488
+    surface[110:125, 80:120], depth[110:125, 80:120] = True, 0.505
+    j = np.zeros((21, 3))
+    j[hand.WRIST] = (0.0, -0.09, 0.50)
+    for k, (name, chain) in enumerate(hand.FINGERS.items()):
+        if name == "thumb":
+            j[list(chain)] = [(-0.03, -0.06, 0.47), (-0.04, -0.04, 0.44), (-0.045, -0.03, 0.43), (-0.05, -0.02, 0.42)]
+        else:
+            x = -0.015 + 0.01 * (k - 1)
+            j[list(chain)] = [(x, -0.01, 0.50), (x, 0.025, 0.50), (x, 0.04, 0.488), (x, 0.04, 0.47)]
+    return K, depth, surface, j
+
+
+def test_surface_contacts_of_a_hook_grow_on_the_palm_side_of_the_fingers_not_onto_the_part_behind():
+    K, depth, surface, joints = _hook_through_a_loop()
     opt = MiningOptions()
-    surface = contact.touching_surface(np.ones((200, 200), bool), depth, K, joints, opt)
+    assert contact.touching_surface(surface, depth, K, joints, opt).sum() == surface.sum()
     uv = contact.surface_contact_points(surface, depth, K, joints, opt)
-    tips = K.project(joints[[hand.RING_TIP, hand.PINKY_TIP]])
-    assert np.linalg.norm(uv[:2] - tips, axis=1).max() < 2.0
+    assert len(uv) == opt.num_contact_points
+    assert (uv[:, 1] < 110).all()  # on the bar the fingers curl round
+    # the rule matters: the surface nearest the bones is the body behind them
+    vs, us = np.nonzero(surface)
+    points = K.deproject(np.stack([us, vs], axis=1).astype(float), depth[vs, us])
+    from scipy.spatial import cKDTree
+
+    assert vs[np.argmin(cKDTree(contact._bone_points(joints)).query(points)[0])] >= 110
+    assert not contact.on_palm_side(points, joints)[vs >= 110].any()
 
 
 def test_surface_contacts_without_a_touching_tip_use_the_whole_hand():

@@ -15,6 +15,7 @@ from membank.hand import (
     bone_lengths,
     canonicalize,
     canonicalize_batch,
+    palmar_directions,
 )
 from pipeline.sim.hand_model import GRASP_TYPES, Articulation, HandModel, grasp_type
 
@@ -163,3 +164,26 @@ def test_bad_names_and_poses_are_clear_errors():
     with pytest.raises(ValueError, match="positive"):
         HandModel(0)
     assert grasp_type("hook").description
+
+
+MCPS = [chain[0] for chain in FINGERS.values()]
+
+
+@pytest.mark.parametrize("side", ["right", "left"])
+def test_palmar_directions_of_a_wrapping_hand_face_the_bar_it_holds(side):
+    m = HandModel()
+    for name in ("power", "hook"):
+        kp = m.local_keypoints(m.articulation(name), side)
+        site = m.grasp_site(name, side)
+        axis_point, axis = site[:3, 3], site[:3, 1]  # the bar's axis
+        out = palmar_directions(kp)
+        for b, (parent, child) in enumerate(BONES):
+            if parent == WRIST or child in FINGERS["thumb"] or (name == "hook" and parent in MCPS):
+                continue  # the hook's straight proximal phalanges lead to the bar, not round it
+            middle = (kp[parent] + kp[child]) / 2
+            to_bar = axis_point + ((middle - axis_point) @ axis) * axis - middle
+            if np.linalg.norm(to_bar) < 0.01:
+                continue  # the hook's bar is fitted to the middle finger; the pinky's DIP passes 5 mm from it
+            assert out[b] @ to_bar > 0.5 * np.linalg.norm(to_bar), (name, side, b)
+    pointing = palmar_directions(m.local_keypoints(m.articulation("pointing"), side))
+    assert (pointing[4:8, 2] < -0.9).all()  # the pointing index's slight curl still faces the palm (-z)
