@@ -273,13 +273,13 @@ def _mine_window(clip, side, category, window, contact: _Contact, K, opt, source
             depth_0 = clip.depth([t_0])[t_0]
             _check_size(depth_0, K, clip, "depth", t_0)
         with stage("contact"):
-            joints_0 = _carry(kp3d, clip, t_c, t_0)
+            joints_0, eye_0 = np.split(_carry(np.vstack([kp3d, np.zeros(3)]), clip, t_c, t_0), [hand.NUM_JOINTS])
             surface = touching_surface(comp_0, depth_0, K, joints_0, opt)
             if surface.any():
                 # The unoccluded object shows the faces the fingers hid at t_c: mine them there.
                 part_index = int(np.bincount(labels_0[surface]).argmax())
                 surface &= labels_0 == part_index
-                uv_0 = surface_contact_points(surface, depth_0, K, joints_0, opt)
+                uv_0 = surface_contact_points(surface, depth_0, K, joints_0, opt, eye_0[0])
     with stage("crop"):
         part_0 = comp_0 & (labels_0 == part_index)
         uv_0 = snap_to_mask(uv_0, part_0 if part_0.any() else comp_0)
@@ -520,38 +520,50 @@ def on_palm_side(points: np.ndarray, joints: np.ndarray) -> np.ndarray:
 
 
 def surface_contact_points(surface: np.ndarray, depth: np.ndarray, K: Intrinsics, joints: np.ndarray,
-                           opt: MiningOptions) -> np.ndarray:
+                           opt: MiningOptions, eye: np.ndarray | None = None) -> np.ndarray:
     """``(k, 2)`` contact pixels (u, v) on ``surface`` (:func:`touching_surface`), k ≤ num_contact_points.
 
-    Where the thumb or index tip of ``joints`` ``(21, 3)`` lies within ``opt.contact_distance`` of the
-    surface (in 3-D), the surface pixels nearest those tips are the seeds, and the points grow from the
-    segment joining them (the seed, where one): the surface pixels nearest it, closest first, each at
-    least ``opt.contact_spacing`` from those taken. A grasp holds its part between the opposing digits,
-    and a thumb at the lower edge of a pinched bottle cap has the neck as near as the cap around it,
-    while only the cap lies towards the index. The grasp is where the fingertips are: the fingers curled
-    out of a pinch's way brush the part below (a bottle's shoulder under a pinched cap, a kettle's body
-    around its lid); HOI4D's palette rarely tells such parts apart. Thumb and index because they are the
-    opposing pair of every grasp but the hook (pinch, tripod, lateral, power), and the digits an
-    egocentric camera sees best: the others curl behind the object, where lifting bounds their depth
-    rather than reads it (over 180 synthetic clips a lifted tip was > 3 cm off for 3 % of thumbs, 6 % of
-    index fingers, 13–19 % of the others).
+    Where the thumb and index tips of ``joints`` ``(21, 3)`` lie within ``opt.contact_distance`` of the
+    surface (in 3-D), the surface pixels nearest them are the seeds, and the points grow from the segment
+    joining the seeds: the surface pixels nearest it, closest first, each at least ``opt.contact_spacing``
+    from those taken. A grasp holds its part between the opposing digits, and a thumb at the lower edge of
+    a pinched bottle cap has the neck as near as the cap around it, while only the cap lies towards the
+    index. The grasp is where the fingertips are: the fingers curled out of a pinch's way brush the part
+    below (a bottle's shoulder under a pinched cap, a kettle's body around its lid); HOI4D's palette rarely
+    tells such parts apart. Thumb and index because they are the opposing pair of every grasp but the hook
+    (pinch, tripod, lateral, power), and the digits an egocentric camera sees best: the others curl behind
+    the object, where lifting bounds their depth rather than reads it (over 180 synthetic clips a lifted
+    tip was > 3 cm off for 3 % of thumbs, 6 % of index fingers, 13–19 % of the others).
 
-    Where neither touches (a hook, a power grasp with the thumb off the surface), no seed: the points
-    grow from the bones, those on the palmar side of their nearest bone (:func:`on_palm_side`) first.
-    A hand holds on the inside of its curl; the part seen at its back is one the fingers pass (a mug's
-    body behind the loop a hook goes through, a knife's blade beyond the little finger). Seeding at the
-    other fingers' tips there put points on the brushed part (over 300 synthetic clips 5 of 1458 points
-    off the grasped part, none with this rule, which also moved the median error from 4.4 to 3.7 px).
-    Growing from seeds or bones, not farthest-point sampling the band, for the same reason: the edge of
-    the band is where the brushed part begins."""
+    Where only one of the two touches, the other's seed is the surface pixel nearest its ray from ``eye``
+    ``(3,)`` (the centre of the camera the joints were lifted in, carried into this frame; default the
+    origin), if that is within ``opt.contact_distance`` of the ray; else the one seed grows alone. Lifting
+    keeps a joint on its pixel ray and gets its depth wrong, not its place in the image: a pinching index
+    tip lifted 4.6 cm behind a bottle's cap left the thumb's seed alone, and growth round it reached the
+    neck.
+
+    Where neither touches (a hook, a power grasp with the thumb off the surface), there is no seed: the
+    points grow from the bones, those on the palmar side of their nearest bone (:func:`on_palm_side`)
+    first. A hand holds on the inside of its curl; the part seen at its back is one the fingers pass (a
+    mug's body behind the loop a hook goes through, a knife's blade beyond the little finger). Seeding at
+    the other fingers' tips there, as this did before, put 5 of 1459 points off the grasped part over 300
+    synthetic clips. Growing from seeds or bones, not farthest-point sampling the band, for the same
+    reason: the edge of the band is where the brushed part begins."""
     from scipy.spatial import cKDTree
 
     vs, us = np.nonzero(surface)
     pool = np.stack([us, vs], axis=1).astype(float)
     points = K.deproject(pool, depth[vs, us])
-    d_tip, i_tip = cKDTree(points).query(joints[[hand.THUMB_TIP, hand.INDEX_TIP]],
-                                         distance_upper_bound=opt.contact_distance)
+    tips = joints[[hand.THUMB_TIP, hand.INDEX_TIP]]
+    d_tip, i_tip = cKDTree(points).query(tips, distance_upper_bound=opt.contact_distance)
     seeds = [int(i_tip[k]) for k in np.argsort(d_tip, kind="stable") if np.isfinite(d_tip[k])]
+    if len(seeds) == 1:
+        origin = np.zeros(3) if eye is None else np.asarray(eye, float)
+        ray = tips[int(np.argmin(np.isfinite(d_tip)))] - origin
+        offsets = points - origin
+        off_ray = np.linalg.norm(offsets - np.outer(offsets @ ray, ray) / (ray @ ray), axis=1)
+        if off_ray.min() <= opt.contact_distance:
+            seeds.append(int(np.argmin(off_ray)))
     if seeds:
         distance = cKDTree(_segment_points(points[seeds[0]], points[seeds[-1]])).query(points)[0]
         order = seeds + np.argsort(distance, kind="stable").tolist()

@@ -239,6 +239,23 @@ def test_surface_contacts_grow_between_thumb_and_index_not_past_the_thumb_onto_t
     assert gaps.min() >= opt.contact_spacing - 1e-9
 
 
+def test_surface_contacts_take_the_index_by_its_ray_where_lifting_put_it_behind_the_part():
+    K, depth, joints = _plane_and_pinch()
+    surface = np.zeros((200, 200), bool)
+    surface[72:100, 87:113] = True  # the pinched cap
+    surface[100:140, 60:140] = True  # the neck and shoulder below it
+    joints[hand.THUMB_TIP] = K.deproject(np.array([[95.0, 98.0]]), np.array([0.492]))[0]  # at the cap's lower edge
+    joints[hand.INDEX_TIP] = K.deproject(np.array([[108.0, 74.0]]), np.array([0.55]))[0]  # 5 cm behind the cap
+    opt = MiningOptions()
+    uv = contact.surface_contact_points(surface, depth, K, joints, opt)
+    assert len(uv) == opt.num_contact_points
+    assert np.linalg.norm(uv[1] - (108, 74)) < 2.0  # the index's seed: where its ray meets the cap
+    assert (uv[:, 1] < 100).all()  # growing round the thumb alone put two points on the neck
+    # the ray is the lifting camera's: from a camera 10 cm to the right it meets the cap 9 mm farther right
+    moved = contact.surface_contact_points(surface, depth, K, joints, opt, eye=np.array([0.1, 0.0, 0.0]))
+    assert moved[1, 0] >= uv[1, 0] + 3
+
+
 def _hook_through_a_loop():
     """A hook seen from the palm's side: four fingers along +y 0.5 m away, proximal phalanges straight, the
     middle and distal phalanges curled towards the camera (the palm side) round a bar 12 mm in front of the
