@@ -114,6 +114,5 @@ def test_palmar_directions_are_unit_normals_of_the_bones_that_turn_with_the_hand
     np.testing.assert_allclose(np.einsum("bk,bk->b", out, bones), 0.0, atol=1e-12)
     np.testing.assert_allclose(hand.palmar_directions(kp @ R.T), out @ R.T, atol=1e-9)
     np.testing.assert_allclose(hand.palmar_directions(hand.mirror(kp)), out * [-1.0, 1.0, 1.0], atol=1e-12)
-
     with pytest.raises(ValueError, match="one hand"):
         hand.palmar_directions(np.zeros((2, 21, 3)))

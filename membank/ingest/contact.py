@@ -28,10 +28,11 @@ Grasp → Pickup → carry …, see :func:`membank.ingest.hoi4d.actions.interact
 5. **Contact points on the unoccluded surface** (:func:`touching_surface`, :func:`surface_contact_points`):
    ``t_0`` shows the faces the fingers hid at ``t_c``. The object's pixels there within
    ``contact_distance`` of the carried skeleton's bones are the touched surface and their majority
-   palette index the part; the points are seeded where the thumb and index tips touch it and grown
-   from the segment joining the seeds, closest first, ``contact_spacing`` apart (where neither tip
-   touches, a hook, grown from the bones, the palmar side first). Every point is then snapped onto the
-   part's mask at ``t_0`` (the object's, where the palette has one index).
+   palette index the part; the points are seeded where the thumb and index tips touch it (where one
+   does, the other's seed is where its camera ray meets the surface) and grown from the segment joining
+   the seeds, closest first, ``contact_spacing`` apart (where neither tip touches, a hook, grown from the
+   bones, the palmar side first). Every point is then snapped onto the part's mask at ``t_0`` (the
+   object's, where the palette has one index).
 6. **Crop** ``t_0`` square around the object (side = ``crop_scale`` × the box's longer side, at least
    ``min_crop_fraction`` of the frame height; may pass the border: zero padding), resized to
    ``crop_size``; contact points are expressed in the stored crop's pixels.
