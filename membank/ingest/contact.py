@@ -274,13 +274,15 @@ def _mine_window(clip, side, category, window, contact: _Contact, K, opt, source
             depth_0 = clip.depth([t_0])[t_0]
             _check_size(depth_0, K, clip, "depth", t_0)
         with stage("contact"):
-            joints_0, eye_0 = np.split(_carry(np.vstack([kp3d, np.zeros(3)]), clip, t_c, t_0), [hand.NUM_JOINTS])
+            # The contact frame's camera centre travels with the joints: their depth is wrong along its rays.
+            carried = _carry(np.vstack([kp3d, np.zeros(3)]), clip, t_c, t_0)
+            joints_0, eye_0 = carried[:-1], carried[-1]
             surface = touching_surface(comp_0, depth_0, K, joints_0, opt)
             if surface.any():
                 # The unoccluded object shows the faces the fingers hid at t_c: mine them there.
                 part_index = int(np.bincount(labels_0[surface]).argmax())
                 surface &= labels_0 == part_index
-                uv_0 = surface_contact_points(surface, depth_0, K, joints_0, opt, eye_0[0])
+                uv_0 = surface_contact_points(surface, depth_0, K, joints_0, opt, eye_0)
     with stage("crop"):
         part_0 = comp_0 & (labels_0 == part_index)
         uv_0 = snap_to_mask(uv_0, part_0 if part_0.any() else comp_0)
@@ -560,7 +562,7 @@ def surface_contact_points(surface: np.ndarray, depth: np.ndarray, K: Intrinsics
     seeds = [int(i_tip[k]) for k in np.argsort(d_tip, kind="stable") if np.isfinite(d_tip[k])]
     if len(seeds) == 1:
         origin = np.zeros(3) if eye is None else np.asarray(eye, float)
-        ray = tips[int(np.argmin(np.isfinite(d_tip)))] - origin
+        ray = tips[int(np.flatnonzero(np.isinf(d_tip))[0])] - origin  # to the tip that does not touch
         offsets = points - origin
         off_ray = np.linalg.norm(offsets - np.outer(offsets @ ray, ray) / (ray @ ray), axis=1)
         if off_ray.min() <= opt.contact_distance:
