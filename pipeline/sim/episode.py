@@ -70,8 +70,6 @@ class PreparedEpisode:
         target_cam: ``(3,)`` the point the person meant, camera frame.
         R_intended_cam: ``(3, 3)`` the intended gripper orientation, camera frame.
         candidate_seed: seed for the grasp candidate sampler.
-        scene_config: the :class:`pipeline.sim.scenes.SceneConfig` the scene was built with (None = default),
-            to rebuild it for each execution.
         executed: the world of the latest execution (:func:`execute`), None before the first.
     """
 
@@ -86,7 +84,6 @@ class PreparedEpisode:
     target_cam: np.ndarray
     R_intended_cam: np.ndarray
     candidate_seed: int
-    scene_config: object | None = None
     timings: dict[str, float] = field(default_factory=dict)
     executed: object | None = None
 
@@ -140,7 +137,7 @@ def prepare_episode(task: Task, scene_kind: str, seed: int, config: EpisodeConfi
         timings = {"scene": t1 - t0, "render": t2 - t1, "gestures": time.perf_counter() - t2}
         return PreparedEpisode(
             task, scene_kind, seed, scene, obs, part_mask, pointing, grasp, target_cam,
-            T_base_cam[:3, :3].T @ R_base, int(rng.integers(2**31)), scene_config, timings,
+            T_base_cam[:3, :3].T @ R_base, int(rng.integers(2**31)), timings,
         )
     except BaseException:
         scene.close()
@@ -198,7 +195,7 @@ def execute(prep: PreparedEpisode, grasp, min_lift: float = 0.10) -> dict:
         prep.executed.close()
         prep.executed = None
     rng = episode_rng(prep.task.name, prep.scene_kind, prep.seed)
-    scene = prep.executed = rebuild_scene(prep.scene, prep.scene_kind, rng, prep.scene_config)
+    scene = prep.executed = rebuild_scene(prep.scene, rng)
     scene.robot.reset(sr3.HOME_Q, scene.robot.geometry.max_width)
     target = scene.target
     result = execute_grasp(scene.robot, scene.robot.gripper, grasp, prep.observation.T_base_cam,

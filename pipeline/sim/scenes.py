@@ -83,6 +83,8 @@ class Scene:
         robot: the :class:`pipeline.robot.sim.SimSR3`, or None.
         table: the table's body id.
         tries: how many layouts were drawn before one showed the intended part.
+        kind: 'single' | 'clutter'; config: the :class:`SceneConfig` it was built with (None = default).
+            With ``tries``, what :func:`rebuild_scene` needs.
     """
 
     client: int
@@ -93,6 +95,8 @@ class Scene:
     robot: object | None = None
     table: int = -1
     tries: int = 1
+    kind: str = "single"
+    config: SceneConfig | None = None
 
     @property
     def T_base_cam(self) -> np.ndarray:
@@ -258,7 +262,7 @@ def build_scene(task: Task, kind: str, rng: np.random.Generator, config: SceneCo
             objects = [m.spawn(client, _pose(*pose)) for m, pose in zip(models, poses, strict=True)]
             for _ in range(int(SETTLE_SECONDS * 240)):
                 p.stepSimulation(physicsClientId=client)
-            scene = Scene(client, camera, task, objects[0], objects, robot, table, attempt)
+            scene = Scene(client, camera, task, objects[0], objects, robot, table, attempt, kind, config)
             if accept_try is not None:
                 if attempt == accept_try:
                     return scene
@@ -276,7 +280,7 @@ def build_scene(task: Task, kind: str, rng: np.random.Generator, config: SceneCo
         raise
 
 
-def rebuild_scene(scene: Scene, kind: str, rng: np.random.Generator, config: SceneConfig | None = None) -> Scene:
+def rebuild_scene(scene: Scene, rng: np.random.Generator) -> Scene:
     """``scene`` built again in a new PyBullet client: :func:`build_scene` with ``rng`` in the state the
     original build started from. For executing several grasps from one scene: each in a world of its own,
     since ``restoreState`` in a world a grasp already ran in keeps some of that run's solver state.
@@ -284,10 +288,10 @@ def rebuild_scene(scene: Scene, kind: str, rng: np.random.Generator, config: Sce
     Raises ``RuntimeError`` when the rebuilt objects do not stand exactly where ``scene``'s do (a
     generator in another state, or a nondeterministic build).
     """
-    world = build_scene(scene.task, kind, rng, config, accept_try=scene.tries)
+    world = build_scene(scene.task, scene.kind, rng, scene.config, accept_try=scene.tries)
     if len(world.objects) != len(scene.objects) or not all(
         np.array_equal(a.pose(), b.pose()) for a, b in zip(world.objects, scene.objects, strict=False)
     ):
         world.close()
-        raise RuntimeError(f"the rebuilt {kind} scene for task {scene.task.name!r} differs from the original")
+        raise RuntimeError(f"the rebuilt {scene.kind} scene for task {scene.task.name!r} differs from the original")
     return world

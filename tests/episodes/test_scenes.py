@@ -53,12 +53,12 @@ def test_rebuild_scene_gives_a_new_client_with_the_same_world_or_refuses():
     task = load_tasks()["bottle.cap"]
     a = build_scene(task, "clutter", np.random.default_rng(3), NO_ROBOT)
     try:
-        b = rebuild_scene(a, "clutter", np.random.default_rng(3), NO_ROBOT)
+        b = rebuild_scene(a, np.random.default_rng(3))
         try:
             assert b.client != a.client and np.array_equal(poses(a), poses(b))
         finally:
             b.close()
         with pytest.raises(RuntimeError, match="differs from the original"):
-            rebuild_scene(a, "clutter", np.random.default_rng(4), NO_ROBOT)
+            rebuild_scene(a, np.random.default_rng(4))
     finally:
         a.close()
