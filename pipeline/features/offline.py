@@ -34,6 +34,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from membank.segment import mask_in_front_of_plane, pick_component
 from pipeline.features.base import DenseFeatures, ImageView
 
 WORK_SIZE = 160  # long side of the working resolution of dense features, pixels
@@ -98,45 +99,12 @@ def estimate_mask(image: np.ndarray, depth: np.ndarray | None = None, seed: np.n
     h, w = image.shape[:2]
     mask = None
     if depth is not None:
-        mask = _mask_from_depth(np.asarray(depth, dtype=np.float64), seed)
+        mask = mask_in_front_of_plane(np.asarray(depth, dtype=np.float64), seed)
     if mask is None or mask.sum() < 0.002 * h * w:
         mask = _mask_from_grabcut(image, seed)
     if mask is None or mask.sum() < 0.002 * h * w:
         mask = np.ones((h, w), bool)
     return mask
-
-
-def _mask_from_depth(depth: np.ndarray, seed: np.ndarray | None) -> np.ndarray | None:
-    h, w = depth.shape
-    valid = np.isfinite(depth) & (depth > 0)
-    if valid.mean() < 0.3:
-        return None
-    ring = np.zeros((h, w), bool)
-    b = max(2, min(h, w) // 12)
-    ring[:b], ring[-b:], ring[:, :b], ring[:, -b:] = True, True, True, True
-    v, u = np.nonzero(ring & valid)
-    if len(u) < 20:
-        return None
-    inv = 1.0 / depth[v, u]
-    A = np.stack([u, v, np.ones_like(u)], axis=1).astype(np.float64)
-    rng = np.random.default_rng(0)
-    best, best_in = None, -1
-    tol = np.median(inv) * 0.004  # ~4 mm at 1 m in inverse depth
-    for _ in range(100):
-        pick = rng.choice(len(u), 3, replace=False)
-        try:
-            coef = np.linalg.solve(A[pick], inv[pick])
-        except np.linalg.LinAlgError:
-            continue
-        n_in = int((np.abs(A @ coef - inv) < tol).sum())
-        if n_in > best_in:
-            best, best_in = coef, n_in
-    if best is None:
-        return None
-    vv, uu = np.mgrid[0:h, 0:w]
-    plane_depth = 1.0 / np.maximum(best[0] * uu + best[1] * vv + best[2], 1e-9)
-    front = valid & (depth < plane_depth - 0.01)
-    return _pick_component(front, seed)
 
 
 def _mask_from_grabcut(image: np.ndarray, seed: np.ndarray | None) -> np.ndarray | None:
@@ -155,24 +123,7 @@ def _mask_from_grabcut(image: np.ndarray, seed: np.ndarray | None) -> np.ndarray
         return None
     fg = ((gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)).astype(np.uint8)
     fg = cv2.resize(fg, (w, h), interpolation=cv2.INTER_NEAREST).astype(bool)
-    return _pick_component(fg, seed)
-
-
-def _pick_component(mask: np.ndarray, seed: np.ndarray | None) -> np.ndarray | None:
-    n, labels, stats, centroids = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
-    if n <= 1:
-        return None
-    h, w = mask.shape
-    if seed is not None:
-        u, v = (int(round(c)) for c in np.asarray(seed, dtype=np.float64).reshape(2))
-        if 0 <= v < h and 0 <= u < w and labels[v, u] > 0:
-            return labels == labels[v, u]
-        vs, us = np.nonzero(labels > 0)
-        i = int(np.argmin((us - u) ** 2 + (vs - v) ** 2))
-        return labels == labels[vs[i], us[i]]
-    d = np.linalg.norm(centroids[1:] - [w / 2, h / 2], axis=1) / np.hypot(w, h)
-    area = stats[1:, cv2.CC_STAT_AREA] / (h * w)
-    return labels == 1 + int(np.argmax(area - d))  # big and central
+    return pick_component(fg, seed)
 
 
 def _rff(values: np.ndarray, length: float, seed: int) -> np.ndarray:
