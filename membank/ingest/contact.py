@@ -242,8 +242,6 @@ def hand_mask_of(idx: np.ndarray, hand_index: int, kps2d: np.ndarray, pad: float
 
 
 def _mine_window(clip, side, category, window, contact: _Contact, K, opt, source, run_id, warnings):
-    import cv2
-
     t_c = contact.frame
     with stage("decode"):
         depth_c = clip.depth([t_c])[t_c]
@@ -286,16 +284,7 @@ def _mine_window(clip, side, category, window, contact: _Contact, K, opt, source
     with stage("crop"):
         part_0 = comp_0 & (labels_0 == part_index)
         uv_0 = snap_to_mask(uv_0, part_0 if part_0.any() else comp_0)
-        box = square_crop_box(_mask_box(comp_0), K.height, opt)
-        crop = crop_with_padding(rgb, box)
-        mask_crop = crop_with_padding(comp_0.astype(np.uint8) * 255, box)
-        side_px = box[2] - box[0]
-        out_side = opt.crop_size or side_px
-        if out_side != side_px:
-            crop = cv2.resize(crop, (out_side, out_side), interpolation=cv2.INTER_AREA)
-            mask_crop = cv2.resize(mask_crop, (out_side, out_side), interpolation=cv2.INTER_NEAREST)
-        s = out_side / side_px
-        uv_crop = (uv_0 - np.array(box[:2], float) + 0.5) * s - 0.5
+        crop = object_crop(rgb, comp_0, uv_0, opt)
     cid = clip.id
     return {
         "triplet_id": schema.triplet_id(source, cid.path, t_c, side),
@@ -312,12 +301,7 @@ def _mine_window(clip, side, category, window, contact: _Contact, K, opt, source
         "keypoints_2d": contact.hand.kps2d.astype(np.float32),
         "keypoints_3d": kp3d.astype(np.float32),
         "gesture": gesture,
-        "image": schema.encode_png(crop),
-        "image_width": out_side,
-        "image_height": out_side,
-        "crop_box": np.array(box, np.int32),
-        "contact_points": uv_crop.astype(np.float32),
-        "object_mask": schema.encode_png(mask_crop),
+        **crop.columns(),
         "intrinsics": K.matrix,
         "frame_width": K.width,
         "frame_height": K.height,
@@ -329,6 +313,55 @@ def _mine_window(clip, side, category, window, contact: _Contact, K, opt, source
         "window_end": window.end,
         "run_id": run_id,
     }
+
+
+@dataclass(frozen=True)
+class ObjectCrop:
+    """The stored view of a triplet's object: the square crop of the source frame and its contact points."""
+
+    image: np.ndarray  # (S, S, 3) uint8 RGB
+    mask: np.ndarray  # (S, S) uint8, 255 = object
+    box: tuple[int, int, int, int]  # (x0, y0, x1, y1) source-frame px; may pass the border
+    contact_points: np.ndarray  # (k, 2) float (u, v) in crop px
+
+    def columns(self) -> dict:
+        """The triplet columns of this crop (:mod:`membank.schema`)."""
+        side = self.image.shape[1]
+        return {
+            "image": schema.encode_png(self.image),
+            "image_width": side,
+            "image_height": side,
+            "crop_box": np.array(self.box, np.int32),
+            "contact_points": self.contact_points.astype(np.float32),
+            "object_mask": schema.encode_png(self.mask),
+        }
+
+
+def object_crop(rgb: np.ndarray, object_mask: np.ndarray, uv: np.ndarray, opt: MiningOptions) -> ObjectCrop:
+    """Crop ``rgb`` ``(H, W, 3)`` square around ``object_mask`` ``(H, W)`` bool (step 6), resized to
+    ``opt.crop_size``, with the contact pixels ``uv`` ``(k, 2)`` (full frame) in the crop's pixels."""
+    import cv2
+
+    box = square_crop_box(_mask_box(object_mask), rgb.shape[0], opt)
+    crop = crop_with_padding(rgb, box)
+    mask_crop = crop_with_padding(object_mask.astype(np.uint8) * 255, box)
+    side_px = box[2] - box[0]
+    out_side = opt.crop_size or side_px
+    if out_side != side_px:
+        crop = cv2.resize(crop, (out_side, out_side), interpolation=cv2.INTER_AREA)
+        mask_crop = cv2.resize(mask_crop, (out_side, out_side), interpolation=cv2.INTER_NEAREST)
+    s = out_side / side_px
+    uv_crop = (np.asarray(uv, float) - np.array(box[:2], float) + 0.5) * s - 0.5
+    return ObjectCrop(crop, mask_crop, box, uv_crop)
+
+
+def frame_points(row: dict) -> np.ndarray:
+    """``(k, 2)`` float contact points of a triplet row in full-frame pixels of its source frame (the inverse
+    of :func:`object_crop`'s map; ``row`` has ``crop_box``, ``image_width``, ``contact_points``)."""
+    x0, _, x1, _ = row["crop_box"]
+    s = row["image_width"] / (x1 - x0)
+    origin = np.array(row["crop_box"][:2], float)
+    return (np.asarray(row["contact_points"], float).reshape(-1, 2) + 0.5) / s - 0.5 + origin
 
 
 def _check_size(image: np.ndarray, K: Intrinsics, clip: Hoi4dClip, what: str, frame: int) -> None:

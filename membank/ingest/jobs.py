@@ -293,30 +293,53 @@ def run_ingest(
     config: dict | None = None,
 ) -> RunSummary:
     """Process ``clips`` into the bank at ``bank_path`` (created if missing), resuming ``options.run_id``."""
+    return run_jobs(
+        bank_path, options.run_id, [ClipSpec(str(c), roots, source) for c in clips],
+        partial(process_clip, options=options), lambda spec: spec.clip,
+        config={"roots": roots.describe(), "mining": _jsonable(asdict(options.mining)), **(config or {})},
+        workers=workers, engine=engine, flush_rows=flush_rows, progress=progress,
+    )
+
+
+def run_jobs(
+    bank_path: str | os.PathLike,
+    run_id: str,
+    items: Sequence[T],
+    process: Callable[[T], ClipResult],
+    name: Callable[[T], str],
+    config: dict | None = None,
+    workers: int = 1,
+    engine: Engine | None = None,
+    flush_rows: int = 256,
+    progress: bool = True,
+    unit: str = "clip",
+) -> RunSummary:
+    """Run ``process`` (picklable; never raises, see :func:`process_clip`) over ``items`` into the bank at
+    ``bank_path`` (created if missing) as run ``run_id``: items whose ``name`` that run already finished are
+    skipped, rows are appended in shards of ``flush_rows``, failures and warnings logged (module docstring).
+    Any unit of work (an HOI4D clip, a capture folder) runs through here."""
     from tqdm import tqdm
 
     t_start = time.perf_counter()
     bank = Bank.create(bank_path, exist_ok=True)
-    run_dir = bank.run_dir(options.run_id)
+    run_dir = bank.run_dir(run_id)
     done = _read_done(run_dir / DONE_FILE)
     config_path = run_dir / CONFIG_FILE
     if not config_path.exists():
-        _write_json(config_path, {"run_id": options.run_id, "started": _now(), "roots": roots.describe(),
-                                  "mining": _jsonable(asdict(options.mining)), **(config or {})})
-    summary = RunSummary(options.run_id, clips_total=len(clips))
-    todo = [c for c in clips if str(c) not in done]
-    summary.clips_skipped = len(clips) - len(todo)
-    specs = [ClipSpec(str(c), roots, source) for c in todo]
+        _write_json(config_path, {"run_id": run_id, "started": _now(), **(config or {})})
+    summary = RunSummary(run_id, clips_total=len(items))
+    todo = [item for item in items if name(item) not in done]
+    summary.clips_skipped = len(items) - len(todo)
     engine = engine or make_engine(workers)
     buffer: list[ClipResult] = []
     buffered_rows = 0
-    bar = tqdm(total=len(specs), unit="clip", desc="ingest", disable=not progress, dynamic_ncols=True)
+    bar = tqdm(total=len(todo), unit=unit, desc="ingest", disable=not progress, dynamic_ncols=True)
 
     def flush() -> None:
         nonlocal buffered_rows
         tables = [r.table for r in buffer if r.table is not None and r.table.num_rows]
         if tables:
-            result = bank.append(pa.concat_tables(tables, promote_options="permissive"), options.run_id)
+            result = bank.append(pa.concat_tables(tables, promote_options="permissive"), run_id)
             summary.triplets_added += result.appended
             summary.triplets_duplicate += result.skipped
         # only now, with the rows in the bank, are these clips done
@@ -329,7 +352,7 @@ def run_ingest(
         buffered_rows = 0
 
     try:
-        for result in engine.map_unordered(partial(process_clip, options=options), specs):
+        for result in engine.map_unordered(process, todo):
             summary.worker_seconds += result.seconds
             summary.io_seconds += result.io_seconds
             summary.warnings += len(result.warnings)
@@ -358,7 +381,7 @@ def run_ingest(
         engine.close()
         summary.seconds = time.perf_counter() - t_start
         _write_json(run_dir / SUMMARY_FILE, {**asdict(summary), "finished": _now()})
-        bank.record_run(options.run_id, last_summary={k: v for k, v in asdict(summary).items() if k != "run_id"})
+        bank.record_run(run_id, last_summary={k: v for k, v in asdict(summary).items() if k != "run_id"})
     return summary
 
 

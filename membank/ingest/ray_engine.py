@@ -73,12 +73,13 @@ def _check_reachable(address: str, timeout: float = 5.0) -> None:
 
 def worker_crash_result(item: Any, error: BaseException, attempts: int) -> Any:
     """The failure record for a clip whose worker died on every attempt (same shape as ``process_clip``'s)."""
-    from membank.ingest.jobs import WORKER_STAGE, ClipResult, ClipSpec
+    from membank.ingest.jobs import WORKER_STAGE, ClipResult
 
-    if not isinstance(item, ClipSpec):
+    name = getattr(item, "clip", None)  # every unit of work names itself so (a clip's or a capture's spec)
+    if not isinstance(name, str):
         raise error
     message = f"worker died on all {attempts} attempt(s): {type(error).__name__}: {str(error).splitlines()[0]}"
-    return ClipResult(item.clip, None, {"clip": item.clip, "stage": WORKER_STAGE, "error": message}, [], 0.0, 0.0)
+    return ClipResult(name, None, {"clip": name, "stage": WORKER_STAGE, "error": message}, [], 0.0, 0.0)
 
 
 class RayEngine:

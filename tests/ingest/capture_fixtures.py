@@ -1,0 +1,91 @@
+"""Capture folders rendered by the synthetic world: the object alone and the hand grasping it, one still camera.
+
+A synthetic clip (``pipeline.sim.clips``) is a fixed camera watching a hand reach for a resting object and
+grasp it; the object does not move before the pickup. Its contact frame is the capture's grasp frame and
+its latest earlier frame with no hand in view (the object where it is) is the object-alone frame, so a capture and the
+clip's HOI4D-layout route see the same scene. The clip's truth sidecar (grasped part, true contacts, part
+labels of the object at rest) scores what the capture ingest mines.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from membank.camera import depth_to_millimetres
+from membank.ingest import captures
+from pipeline.sim.clips import RenderedClip, plan_clips, render_clip
+
+
+def render_clips(n: int, seed: int, size: tuple[int, int] = (320, 240), frames: int = 24) -> list[RenderedClip]:
+    """``n`` rendered synthetic clips of the set ``seed`` (categories in turn) that have an object-alone frame
+    (:func:`object_alone_frame`; at 24 frames the first one usually is), the first such of up to 3n."""
+    found: list[RenderedClip] = []
+    for spec in plan_clips(3 * n, seed, size=size, frames=frames):  # a set's clip i is the same for any size
+        clip = render_clip(spec)
+        if object_alone_frame(clip, clip.truth["contact_frame"]) is not None:
+            found.append(clip)
+        if len(found) == n:
+            return found
+    raise RuntimeError(f"set {seed}: fewer than {n} of {3 * n} clips show the object without the hand")
+
+
+def object_alone_frame(clip: RenderedClip, before: int) -> int | None:
+    """The latest frame before ``before`` with no hand pixel and the object where it is at ``before``; None
+    when the hand is in view all along (the reach starts inside the picture)."""
+    hand_index = clip.truth["hand_palette_index"]
+    for t in range(before - 1, -1, -1):
+        if np.allclose(clip.object_poses[t], clip.object_poses[before]) and not (clip.masks[t] == hand_index).any():
+            return t
+    return None
+
+
+def write_capture(folder: Path, clip: RenderedClip, keypoints: str | None = "2d", mask: bool = False,
+                  grasp_frame: int | None = None, object_frame: int | None = None) -> Path:
+    """Write ``clip`` as a capture folder; returns it.
+
+    ``keypoints``: '2d' (the clip's ``kps2D``, what the HOI4D route reads), '3d' (the renderer's exact
+    joints) or None (no keypoints.json). ``mask``: write object_mask.png from the truth's part labels.
+    ``grasp_frame`` default: the truth's contact frame; ``object_frame`` default: :func:`object_alone_frame`.
+    """
+    truth = clip.truth
+    side = truth["hand_side"]
+    t_g = truth["contact_frame"] if grasp_frame is None else grasp_frame
+    t_o = object_alone_frame(clip, t_g) if object_frame is None else object_frame
+    if t_o is None:
+        raise ValueError(f"{clip.spec.clip}: no frame before {t_g} shows the object without the hand")
+    folder.mkdir(parents=True, exist_ok=True)
+    for name, t in ((captures.OBJECT_COLOR, t_o), (captures.GRASP_COLOR, t_g)):
+        cv2.imwrite(str(folder / name), cv2.cvtColor(clip.frames[t], cv2.COLOR_RGB2BGR))
+    for name, t in ((captures.OBJECT_DEPTH[0], t_o), (captures.GRASP_DEPTH[0], t_g)):
+        cv2.imwrite(str(folder / name), depth_to_millimetres(clip.depth[t]))
+    K = clip.intrinsics
+    (folder / captures.INTRINSICS[0]).write_text(json.dumps(
+        {"fx": K.fx, "fy": K.fy, "cx": K.cx, "cy": K.cy, "width": K.width, "height": K.height}))
+    (folder / captures.META).write_text(json.dumps(
+        {"category": truth["category"], "part": truth["grasped_part"], "hand_side": side}))
+    if keypoints == "2d":
+        record = {"side": side, "keypoints_2d": clip.hands[side][t_g]["kps2D"].tolist()}
+    elif keypoints == "3d":
+        record = {"side": side, "keypoints_3d": clip.keypoints_3d[t_g].tolist()}
+    else:
+        record = None
+    if record is not None:
+        (folder / captures.KEYPOINTS).write_text(json.dumps(record))
+    if mask:
+        cv2.imwrite(str(folder / captures.OBJECT_MASK), (clip.part_labels > 0).astype(np.uint8) * 255)
+    return folder
+
+
+def on_grasped_part(points: np.ndarray, clip: RenderedClip) -> np.ndarray:
+    """``(k,)`` bool: each full-frame point ``(k, 2)`` within 1 px of the grasped part in the clip's part labels
+    (the object at rest, no hand)."""
+    labels = clip.part_labels
+    want = clip.truth["parts"][clip.truth["grasped_part"]]
+    out = []
+    for u, v in np.rint(points).astype(int):
+        out.append(bool((labels[max(v - 1, 0) : v + 2, max(u - 1, 0) : u + 2] == want).any()))
+    return np.array(out, bool)
