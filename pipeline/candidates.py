@@ -234,14 +234,36 @@ def _frames(approaches: np.ndarray, num_angles: int) -> np.ndarray:
 _BIN = 0.004  # m: resolution of the occupancy profile along the closing axis
 
 
+@dataclass
+class _SeedGrasps:
+    """The grasps of one seed that passed every check: ``score``, ``width``, ``depth`` (m,), ``t`` (m, 3),
+    ``R`` (m, 3, 3), and each score term (m,) in ``terms``."""
+
+    score: np.ndarray
+    t: np.ndarray
+    R: np.ndarray
+    width: np.ndarray
+    depth: np.ndarray
+    terms: dict[str, np.ndarray]
+
+
+def _segment_min(values: np.ndarray, segment: np.ndarray, n: int, fill: float) -> np.ndarray:
+    out = np.full(n, fill)
+    np.minimum.at(out, segment, values)
+    return out
+
+
 def _evaluate_seed(
     points: np.ndarray, normals: np.ndarray, tree, seed: np.ndarray, up: np.ndarray, plane_offset: float | None,
     cfg: CandidateConfig, approaches: np.ndarray, cos_friction: float,
-) -> list[tuple[float, np.ndarray, np.ndarray, float, float, dict]]:
+) -> _SeedGrasps | None:
     """Every (approach × in-plane angle × depth) grasp at ``seed`` (3,) that passes the checks, with its score.
 
     ``points``/``normals`` (N, 3) are the obstacles (the scene minus the table; ``tree`` indexes them).
-    Vectorised over angles and depths: arrays are (angles A, depths D, neighbours n).
+    Frames are indexed ``f = approach · A + angle`` (A in-plane angles) and each check is one batched pass
+    over flat (frame, neighbour) pairs, kept only where the check can still matter: the occupancy profile
+    sees the thin slab between the jaws, the collision tests only frames whose cluster fits the gripper.
+    Returns None when no grasp passes.
     """
     g = cfg.gripper
     # Half-extent of the hand across the approach axis, and how far back along it the hand sweeps.
@@ -253,95 +275,130 @@ def _evaluate_seed(
     N_all = normals[nbr]
     half = g.max_width / 2 + g.finger_thickness
     ft, fh = g.finger_thickness, g.finger_height / 2
-    depths = np.asarray(cfg.depths, dtype=np.float64)[None, :, None]  # (1, D, 1)
+    depth_list = np.asarray(cfg.depths, dtype=np.float64)
+    d_lo, d_hi = float(depth_list.min()), float(depth_list.max())
+    depths = depth_list[None, :]  # (1, D)
+    D = len(depth_list)
     nb = int(np.ceil(2 * half / _BIN))
     gap_bins = int(np.ceil((ft + 2 * cfg.margin) / _BIN))
     centre_bin = int(half // _BIN)
-    bins = np.arange(nb)
-    out = []
-    all_rotations = _frames(approaches, cfg.num_angles).reshape(len(approaches), -1, 3, 3)
-    for a, rotations in zip(approaches, all_rotations, strict=True):
+    rotations = _frames(approaches, cfg.num_angles).reshape(len(approaches), -1, 3, 3)
+    K, A = rotations.shape[:2]
+
+    # Per approach: the neighbours the hand can meet (within its cross-section, from its start pose to the
+    # fingertips) in grasp coordinates x (approach), y (closing), z (height), one column per angle.
+    xs, ys, zs, good, frame_of = [], [], [], [], []
+    for k, a in enumerate(approaches):
         along = P_all @ a
         radial = np.linalg.norm(P_all - along[:, None] * a, axis=1)
-        # Only points the hand can meet: within its cross-section, from its start pose to the fingertips.
-        near = (along >= depths.min() - back) & (along <= depths.max()) & (radial <= across)
+        near = (along >= d_lo - back) & (along <= d_hi) & (radial <= across)
         if near.sum() < cfg.min_points:
             continue
         P, N = P_all[near], N_all[near]
-        x = (P @ a)[None, None, :]  # (1, 1, n): the same for every angle
-        y = (P @ rotations[:, :, 1].T).T[:, None, :]  # (A, 1, n)
-        z = (P @ rotations[:, :, 2].T).T[:, None, :]
-        near_z = np.abs(z) < fh
-        slab = near_z & (x >= depths - g.finger_length) & (x <= depths) & (np.abs(y) < half)  # (A, D, n)
-        A, D = slab.shape[:2]
-        # Occupancy profile along the closing axis; the cluster is the run around the seed between gaps a
-        # finger (plus margins) fits into.
-        b = np.clip(((y + half) // _BIN).astype(int), 0, nb - 1)  # (A, 1, n)
-        frame_id = (np.arange(A)[:, None, None] * D + np.arange(D)[None, :, None])
-        hits = np.bincount((frame_id * nb + b)[slab], minlength=A * D * nb).reshape(A, D, nb)
-        empty = hits == 0
-        start = np.concatenate([np.ones((A, D, 1), bool), empty[..., 1:] != empty[..., :-1]], axis=-1)
-        run = np.cumsum(start, axis=-1)
-        run_len = np.zeros((A, D, nb + 1), int)
-        np.add.at(run_len, (np.arange(A)[:, None, None], np.arange(D)[None, :, None], run), 1)
-        sep = empty & (np.take_along_axis(run_len, run, axis=-1) >= gap_bins)
-        left = np.where(sep & (bins < centre_bin), bins, -1).max(axis=-1)[..., None]
-        right = np.where(sep & (bins > centre_bin), bins, nb).min(axis=-1)[..., None]
-        inside = slab & (b > left) & (b < right)
-        count = inside.sum(-1)
-        y_lo = np.where(inside, y, np.inf).min(-1)
-        y_hi = np.where(inside, y, -np.inf).max(-1)
-        width = y_hi - y_lo + 2 * cfg.margin
-        ok = (count >= cfg.min_points) & (width <= g.max_width)
-        if not ok.any():
-            continue
-        c = np.where(ok, (y_lo + y_hi) / 2, 0.0)[..., None]
-        w = np.where(ok, width, 0.0)[..., None]
-        yc = np.abs(y - c)
-        # Finger columns: everything a finger passes through from its start pose to the grasp.
-        col = near_z & (x >= depths - g.finger_length - cfg.approach_clearance) & (x <= depths)
-        ok &= ~(col & (yc >= w / 2) & (yc <= w / 2 + ft)).any(-1)
-        palm_x = depths - g.finger_length
-        palm = (x <= palm_x) & (x >= palm_x - g.palm_thickness - cfg.approach_clearance)
-        ok &= ~(palm & (yc <= g.palm_width / 2) & (np.abs(z) <= g.palm_depth / 2)).any(-1)
-        if plane_offset is not None:
-            # Lowest finger and palm corners above the table plane (heights along ``up``).
-            h0 = float(up @ seed) + plane_offset
-            ua = float(up @ a)
-            uy, uz = (rotations[:, :, 1] @ up)[:, None], (rotations[:, :, 2] @ up)[:, None]  # (A, 1)
-            d2 = depths[..., 0]  # (1, D)
-            c2, w2 = c[..., 0], w[..., 0]
-            finger_y = np.minimum((c2 - w2 / 2 - ft) * uy, (c2 + w2 / 2 + ft) * uy)
-            finger = h0 + np.minimum(ua * d2, ua * (d2 - g.finger_length)) + finger_y - np.abs(uz) * fh
-            palm_low = (h0 + np.minimum(ua * (d2 - g.finger_length), ua * (d2 - g.finger_length - g.palm_thickness))
-                        + c2 * uy - np.abs(uy) * g.palm_width / 2 - np.abs(uz) * g.palm_depth / 2)
-            ok &= (finger >= cfg.table_clearance) & (palm_low >= cfg.table_clearance)
-        if not ok.any():
-            continue
-        # Antipodal: share of the points near each jaw whose normal lies in its friction cone; the better jaw
-        # counts fully, the other half (a single view rarely sees both contact faces).
-        span = (y_hi - y_lo)[..., None]
-        band = 0.25 * span + 0.004
-        good = (cos_friction < np.abs(N @ rotations[:, :, 1].T).T)[:, None, :]  # (A, 1, n)
-        ycs = y - c
-        sides = []
-        for jaw in (inside & (ycs <= -span / 2 + band), inside & (ycs >= span / 2 - band)):
-            sides.append((jaw & good).sum(-1) / np.maximum(jaw.sum(-1), 1))
-        antipodal = (np.maximum(*sides) + 0.5 * np.minimum(*sides)) / 1.5
-        x_min = np.where(inside, x, np.inf).min(-1)
-        terms = {
-            "antipodal": antipodal,
-            "support": np.minimum(count / 60.0, 1.0),
-            "coverage": np.clip((depths[..., 0] - x_min) / g.finger_length, 0.0, 1.0),
-            "vertical": np.full((A, D), max(float(a @ -up), 0.0)),
-            "width": 1.0 - width / g.max_width,
-        }
-        score = sum(cfg.weights.get(k, 0.0) * v for k, v in terms.items())
-        for ai, di in zip(*np.nonzero(ok), strict=True):
-            t = seed + c[ai, di, 0] * rotations[ai, :, 1]
-            out.append((float(score[ai, di]), t, rotations[ai], float(width[ai, di]), float(cfg.depths[di]),
-                        {k: float(v[ai, di]) for k, v in terms.items()}))
-    return out
+        R = rotations[k]
+        xs.append(np.repeat(P @ a, A))
+        ys.append((P @ R[:, :, 1].T).ravel())
+        zs.append((P @ R[:, :, 2].T).ravel())
+        good.append((cos_friction < np.abs(N @ R[:, :, 1].T)).ravel())
+        frame_of.append(np.tile(k * A + np.arange(A), len(P)))
+    if not xs:
+        return None
+    x, y, z = np.concatenate(xs), np.concatenate(ys), np.concatenate(zs)
+    good, frame_of = np.concatenate(good), np.concatenate(frame_of)
+    F = K * A
+    FD = F * D
+
+    # Occupancy profile along the closing axis of the slab swept by the fingers; the cluster is the run
+    # around the seed between gaps a finger (plus margins) fits into. Pairs (e, depth) below.
+    near_z = np.abs(z) < fh
+    s = np.flatnonzero(near_z & (x >= d_lo - g.finger_length) & (x <= d_hi) & (np.abs(y) < half))
+    xs_, ys_, fs_ = x[s][:, None], y[s][:, None], frame_of[s][:, None]
+    slab = (xs_ >= depths - g.finger_length) & (xs_ <= depths)  # (n_s, D)
+    b = np.clip(((ys_ + half) // _BIN).astype(int), 0, nb - 1)  # (n_s, 1)
+    fd = fs_ * D + np.arange(D)  # (n_s, D) frame × depth index
+    hits = np.bincount((fd * nb + b)[slab], minlength=FD * nb).reshape(FD, nb)
+    empty = hits == 0
+    start = np.concatenate([np.ones((FD, 1), bool), empty[:, 1:] != empty[:, :-1]], axis=-1)
+    run = np.cumsum(start, axis=-1)
+    run_len = np.zeros((FD, nb + 1), int)
+    np.add.at(run_len, (np.arange(FD)[:, None], run), 1)
+    sep = empty & (np.take_along_axis(run_len, run, axis=-1) >= gap_bins)
+    bins = np.arange(nb)
+    left = np.where(sep & (bins < centre_bin), bins, -1).max(axis=-1)
+    right = np.where(sep & (bins > centre_bin), bins, nb).min(axis=-1)
+    inside = slab & (b > left[fd]) & (b < right[fd])
+    in_fd, in_y = fd[inside], np.broadcast_to(ys_, inside.shape)[inside]
+    count = np.bincount(in_fd, minlength=FD)
+    y_lo = _segment_min(in_y, in_fd, FD, np.inf)
+    y_hi = -_segment_min(-in_y, in_fd, FD, np.inf)
+    width = y_hi - y_lo + 2 * cfg.margin
+    ok = (count >= cfg.min_points) & (width <= g.max_width)
+    if not ok.any():
+        return None
+    c = np.where(ok, (y_lo + y_hi) / 2, 0.0)
+    w = np.where(ok, width, 0.0)
+
+    # Finger columns (everything a finger passes through from its start pose to the grasp) and the palm
+    # column must be empty; only frames still ok are tested.
+    live = ok.reshape(F, D).any(axis=1)
+    e = np.flatnonzero(live[frame_of] & (np.abs(z) <= max(fh, g.palm_depth / 2)))
+    xe, fde = x[e][:, None], frame_of[e][:, None] * D + np.arange(D)
+    yc = np.abs(y[e][:, None] - c[fde])
+    we = w[fde]
+    col = near_z[e][:, None] & (xe >= depths - g.finger_length - cfg.approach_clearance) & (xe <= depths)
+    hit = col & (yc >= we / 2) & (yc <= we / 2 + ft)
+    palm_x = depths - g.finger_length
+    palm = (xe <= palm_x) & (xe >= palm_x - g.palm_thickness - cfg.approach_clearance)
+    hit |= palm & (yc <= g.palm_width / 2) & (np.abs(z[e]) <= g.palm_depth / 2)[:, None]
+    ok &= np.bincount(fde[hit], minlength=FD) == 0
+    ok = ok.reshape(K, A, D)
+    c, w = c.reshape(K, A, D), w.reshape(K, A, D)
+    if plane_offset is not None:
+        # Lowest finger and palm corners above the table plane (heights along ``up``).
+        h0 = float(up @ seed) + plane_offset
+        ua = np.array([float(up @ a) for a in approaches])[:, None, None]  # (K, 1, 1)
+        uy = np.stack([(R[:, :, 1] @ up)[:, None] for R in rotations])  # (K, A, 1)
+        uz = np.stack([(R[:, :, 2] @ up)[:, None] for R in rotations])
+        d3 = depths[None]  # (1, 1, D)
+        finger_y = np.minimum((c - w / 2 - ft) * uy, (c + w / 2 + ft) * uy)
+        finger = h0 + np.minimum(ua * d3, ua * (d3 - g.finger_length)) + finger_y - np.abs(uz) * fh
+        palm_low = (h0 + np.minimum(ua * (d3 - g.finger_length), ua * (d3 - g.finger_length - g.palm_thickness))
+                    + c * uy - np.abs(uy) * g.palm_width / 2 - np.abs(uz) * g.palm_depth / 2)
+        ok &= (finger >= cfg.table_clearance) & (palm_low >= cfg.table_clearance)
+    ki, ai, di = np.nonzero(ok)
+    if len(ki) == 0:
+        return None
+    chosen = (ki * A + ai) * D + di
+    # Antipodal: share of the points near each jaw whose normal lies in its friction cone; the better jaw
+    # counts fully, the other half (a single view rarely sees both contact faces).
+    y_lo, y_hi, cf = y_lo[chosen], y_hi[chosen], c.reshape(-1)[chosen]
+    slot = np.full(FD, -1)
+    slot[chosen] = np.arange(len(chosen))
+    j = slot[in_fd]
+    keep = j >= 0
+    j, yj = j[keep], in_y[keep]
+    ycs = yj - cf[j]
+    span = y_hi - y_lo
+    band = 0.25 * span + 0.004
+    gj = np.broadcast_to(good[s][:, None], inside.shape)[inside][keep]
+    sides = []
+    for jaw in (ycs <= -span[j] / 2 + band[j], ycs >= span[j] / 2 - band[j]):
+        n_jaw = np.bincount(j[jaw], minlength=len(chosen))
+        sides.append(np.bincount(j[jaw & gj], minlength=len(chosen)) / np.maximum(n_jaw, 1))
+    antipodal = (np.maximum(*sides) + 0.5 * np.minimum(*sides)) / 1.5
+    x_min = _segment_min(np.broadcast_to(xs_, inside.shape)[inside][keep], j, len(chosen), np.inf)
+    d_chosen = depth_list[di]
+    width = width[chosen]
+    terms = {
+        "antipodal": antipodal,
+        "support": np.minimum(count[chosen] / 60.0, 1.0),
+        "coverage": np.clip((d_chosen - x_min) / g.finger_length, 0.0, 1.0),
+        "vertical": np.array([max(float(a @ -up), 0.0) for a in approaches])[ki],
+        "width": 1.0 - width / g.max_width,
+    }
+    score = sum(cfg.weights.get(k, 0.0) * v for k, v in terms.items())
+    R = rotations[ki, ai]
+    return _SeedGrasps(score, seed + cf[:, None] * R[:, :, 1], R, width, d_chosen, terms)
 
 
 def _visible_fingertips(t: np.ndarray, R: np.ndarray, w: np.ndarray, d: np.ndarray, depth: np.ndarray,
@@ -438,24 +495,26 @@ def candidates_from_cloud(
     points, normals = cloud.points[obstacle], cloud.normals[obstacle]
     tree = cKDTree(points)
     cos_friction = np.cos(np.radians(cfg.friction_deg))
-    raw = []
+    found = []
     for s in seeds:
         approaches = _approach_directions(cloud.up, cloud.normals[s], cfg)
-        raw += _evaluate_seed(points, normals, tree, cloud.points[s], cloud.up, cloud.plane_offset, cfg, approaches,
-                              cos_friction)
-    if not raw:
+        seed_grasps = _evaluate_seed(points, normals, tree, cloud.points[s], cloud.up, cloud.plane_offset, cfg,
+                                     approaches, cos_friction)
+        if seed_grasps is not None:
+            found.append(seed_grasps)
+    if not found:
         return []
-    score = np.array([r[0] for r in raw])
-    t = np.stack([r[1] for r in raw])
-    R = np.stack([r[2] for r in raw])
-    width = np.array([r[3] for r in raw])
-    grasp_depth = np.array([r[4] for r in raw])
+    score = np.concatenate([f.score for f in found])
+    t = np.concatenate([f.t for f in found])
+    R = np.concatenate([f.R for f in found])
+    width = np.concatenate([f.width for f in found])
+    grasp_depth = np.concatenate([f.depth for f in found])
+    terms = {k: np.concatenate([f.terms[k] for f in found]) for k in found[0].terms}
     if attention_center is not None:
         attention = gaussian_attention(t, np.asarray(attention_center, float), attention_sigma)
         score = score * attention
-        for r, w in zip(raw, attention, strict=True):
-            r[5]["attention"] = float(w)
-    keep = np.ones(len(raw), bool)
+        terms["attention"] = attention
+    keep = np.ones(len(score), bool)
     if depth is not None and intrinsics is not None:
         keep = _visible_fingertips(t, R, width, grasp_depth, np.asarray(depth, np.float64), intrinsics,
                                    cfg.occlusion_tolerance, cfg.gripper)
@@ -467,7 +526,8 @@ def candidates_from_cloud(
         chosen = chosen[ok]
     chosen = chosen[: cfg.max_candidates]
     return [Grasp(t=t[i], R=R[i], width=float(width[i]), depth=float(grasp_depth[i]), score=float(score[i]),
-                  height=cfg.gripper.finger_height, extras={"terms": raw[i][5], "source": "geometric"})
+                  height=cfg.gripper.finger_height,
+                  extras={"terms": {k: float(v[i]) for k, v in terms.items()}, "source": "geometric"})
             for i in chosen]
 
 
