@@ -1,4 +1,5 @@
-"""CLI verbs of the ingest area: ``membank ingest hoi4d``, ``membank info``, ``membank sql``.
+"""CLI verbs of the ingest area: ``membank ingest hoi4d``, ``membank ingest captures``, ``membank capture-template``,
+``membank info``, ``membank sql``.
 
 Heavy imports (pyarrow, duckdb, av, cv2) happen inside the commands so ``membank --help`` stays fast.
 """
@@ -18,8 +19,9 @@ ingest_app = typer.Typer(
 
 
 def register(app: typer.Typer) -> None:
-    """Add ``ingest``, ``info`` and ``sql`` to the ``membank`` app."""
+    """Add ``ingest``, ``capture-template``, ``info`` and ``sql`` to the ``membank`` app."""
     app.add_typer(ingest_app, name="ingest")
+    app.command("capture-template")(capture_template)
     app.command("info")(info)
     app.command("sql")(sql)
 
@@ -160,6 +162,124 @@ def ingest_hoi4d(
         raise typer.Exit(130)
     if summary.clips_failed:
         raise typer.Exit(1)
+
+
+@ingest_app.command("captures")
+def ingest_captures(
+    root: Path = typer.Argument(..., help="Folder of capture folders (any depth; a folder holding object.png, "
+                                          "grasp.png, their depth, meta.json or keypoints.json is a capture). "
+                                          "Layout: `membank capture-template --help`, docs/captures.md."),
+    out: str = typer.Option(..., "--out", "-o", help="Bank folder or URI (created when missing, appended to "
+                                                     "otherwise)."),
+    hands: str = typer.Option("mediapipe", "--hands", help="Hand backend for captures without keypoints.json: "
+                                                           "an installed one (entry-point group "
+                                                           "membank.hand_backends; the runtime's: mediapipe), or "
+                                                           "keypoints-file (keypoints.json required)."),
+    workers: int | None = typer.Option(None, "--workers", "-j", help="Worker processes (1 = in-process; default: "
+                                                                     "the cores here)."),
+    run_id: str | None = typer.Option(None, "--run-id", help="Run name under BANK/runs/. Default: derived from "
+                                                             "ROOT, so the same command resumes."),
+    resume: bool = typer.Option(True, "--resume/--no-resume", help="Skip captures this run already finished "
+                                                                   "(default); triplets already in the bank are "
+                                                                   "never duplicated."),
+    crop_size: int = typer.Option(256, "--crop-size", help="Side of the stored square crop in px (0 = native)."),
+    contact_points: int = typer.Option(5, "--contact-points", help="Contact points per triplet (about 5)."),
+    hand_depth_margin: float = typer.Option(0.008, "--hand-depth-margin",
+                                            help="Metres nearer in grasp depth than in object depth that make a "
+                                                 "pixel the hand's (above the depth noise)."),
+    object_extent: float = typer.Option(0.4, "--object-extent", help="Metres: side of the window the object is "
+                                                                     "segmented in when a capture has no "
+                                                                     "object_mask.png (larger than the object)."),
+    source: str = typer.Option("capture", "--source", help="Value of the triplets' source column."),
+    retries: int = typer.Option(3, "--retries", help="Reruns of a capture whose worker process died."),
+    progress: bool = typer.Option(True, "--progress/--no-progress", help="Show the progress bar."),
+) -> None:
+    """Mine your own RGB-D captures into the bank: one triplet (source 'capture') per capture folder.
+
+    A capture is the object alone, then your hand grasping it, from one still RGB-D camera.
+
+    Mined as HOI4D clips are: joints lifted with depth, canonical gesture, contacts on the unoccluded object.
+
+    Parallel and resumable like `ingest hoi4d`: re-run the same command after a crash or Ctrl-C.
+
+    Bad captures (no hand, hand not touching, depth missing or 8-bit, mismatched sizes, ...) exit with code 1.
+
+    Each gets a failure record naming the file and the problem in BANK/runs/<run-id>/failures.jsonl.
+    """
+    from membank import storage
+    from membank.ingest import captures, jobs
+
+    try:
+        specs = captures.find_captures(root)
+    except FileNotFoundError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from None
+    if not specs:
+        typer.echo(f"error: no capture folders under {root} (see `membank capture-template --help`)", err=True)
+        raise typer.Exit(2)
+    if hands != captures.KEYPOINTS_FILE_BACKEND:
+        from membank.hand_backends import hand_backend_names
+
+        if hands not in hand_backend_names():
+            installed = ", ".join([*hand_backend_names(), captures.KEYPOINTS_FILE_BACKEND])
+            typer.echo(f"error: --hands {hands!r} is not installed; choose one of {installed}", err=True)
+            raise typer.Exit(2)
+    if crop_size < 0 or contact_points < 1 or hand_depth_margin <= 0 or object_extent <= 0:
+        typer.echo("error: --crop-size must be >= 0, --contact-points >= 1, --hand-depth-margin and "
+                   "--object-extent > 0", err=True)
+        raise typer.Exit(2)
+    if run_id is None:
+        run_id = f"captures-{hashlib.sha1(str(root.resolve()).encode()).hexdigest()[:10]}"
+    options = captures.CaptureOptions(
+        run_id=run_id,
+        mining=captures.MiningOptions(crop_size=crop_size, num_contact_points=contact_points),
+        hands=hands, hand_depth_margin=hand_depth_margin, object_extent=object_extent, source=source,
+    )
+    try:
+        bank_loc = storage.resolve(out)
+    except ValueError as exc:
+        typer.echo(f"error: --out: {exc}", err=True)
+        raise typer.Exit(2) from None
+    run_loc = bank_loc / "runs" / run_id
+    if not resume:
+        for name in (jobs.DONE_FILE, jobs.FAILURES_FILE, jobs.WARNINGS_FILE):
+            (run_loc / name).delete()
+    engine = jobs.make_engine(os.cpu_count() or 1 if workers is None else workers, retries=retries)
+    typer.echo(f"ingesting {len(specs)} captures into {bank_loc} (run {run_id}, "
+               f"{getattr(engine, 'workers', 1)} workers)", err=True)
+    summary = captures.run_captures(bank_loc, specs, options, engine=engine, progress=progress,
+                                    config={"command": "ingest captures", "root": str(root)})
+    typer.echo(summary.line())
+    if summary.clips_failed:
+        typer.echo(f"failures: {run_loc / jobs.FAILURES_FILE}", err=True)
+    if summary.interrupted:
+        raise typer.Exit(130)
+    if summary.clips_failed:
+        raise typer.Exit(1)
+
+
+def capture_template(
+    folder: Path = typer.Argument(..., help="Capture folder to create (parents too)."),
+) -> None:
+    """Write an empty capture folder for `membank ingest captures`: README.txt (what goes where) and meta.json.
+
+    The object alone: object.png + object_depth.png (16-bit mm) or object_depth.npy (float metres).
+
+    Your hand grasping it, same still camera: grasp.png + grasp_depth.png (or .npy). Then intrinsics.json.
+
+    Optional: keypoints.json (the hand's 21 joints), object_mask.png (the object in object.png).
+
+    Fill in meta.json (category, part, task, event, hand side); nothing is overwritten.
+    """
+    from membank.ingest.captures import write_template
+
+    try:
+        written = write_template(folder)
+    except FileExistsError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from None
+    for path in written:
+        typer.echo(f"wrote {path}")
 
 
 def info(bank: str = typer.Argument(..., help="Bank folder or URI.")) -> None:

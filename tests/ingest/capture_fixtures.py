@@ -89,3 +89,17 @@ def on_grasped_part(points: np.ndarray, clip: RenderedClip) -> np.ndarray:
     for u, v in np.rint(points).astype(int):
         out.append(bool((labels[max(v - 1, 0) : v + 2, max(u - 1, 0) : u + 2] == want).any()))
     return np.array(out, bool)
+
+
+def untouched_frame(clip: RenderedClip, clearance: float = 0.05) -> int:
+    """The first frame whose hand is posed in view with every true joint more than ``clearance`` metres from
+    the object at rest (a capture of a hand that does not touch the object)."""
+    side = clip.truth["hand_side"]
+    t_o = object_alone_frame(clip, clip.truth["contact_frame"])
+    vs, us = np.nonzero(clip.part_labels > 0)
+    surface = clip.intrinsics.deproject(np.stack([us, vs], axis=1), clip.depth[t_o][vs, us])
+    for t in sorted(clip.hands[side]):
+        joints = clip.keypoints_3d[t]
+        if np.linalg.norm(surface[:, None] - joints[None], axis=-1).min() > clearance:
+            return t
+    raise ValueError(f"{clip.spec.clip}: the hand is never in view clear of the object")
