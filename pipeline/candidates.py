@@ -340,17 +340,17 @@ def _evaluate_seed(
 
     # Finger columns (everything a finger passes through from its start pose to the grasp) and the palm
     # column must be empty; only frames still ok are tested.
-    live = ok.reshape(F, D).any(axis=1)
-    e = np.flatnonzero(live[frame_of] & (np.abs(z) <= max(fh, g.palm_depth / 2)))
+    live = ok.reshape(F, D).any(axis=1)[frame_of]
+    e = np.flatnonzero(live & near_z & (x >= d_lo - g.finger_length - cfg.approach_clearance))
     xe, fde = x[e][:, None], frame_of[e][:, None] * D + np.arange(D)
-    yc = np.abs(y[e][:, None] - c[fde])
-    we = w[fde]
-    col = near_z[e][:, None] & (xe >= depths - g.finger_length - cfg.approach_clearance) & (xe <= depths)
-    hit = col & (yc >= we / 2) & (yc <= we / 2 + ft)
+    yc, we = np.abs(y[e][:, None] - c[fde]), w[fde]
+    col = (xe >= depths - g.finger_length - cfg.approach_clearance) & (xe <= depths)
+    ok &= np.bincount(fde[col & (yc >= we / 2) & (yc <= we / 2 + ft)], minlength=FD) == 0
+    e = np.flatnonzero(live & (np.abs(z) <= g.palm_depth / 2) & (x <= d_hi - g.finger_length))
+    xe, fde = x[e][:, None], frame_of[e][:, None] * D + np.arange(D)
     palm_x = depths - g.finger_length
     palm = (xe <= palm_x) & (xe >= palm_x - g.palm_thickness - cfg.approach_clearance)
-    hit |= palm & (yc <= g.palm_width / 2) & (np.abs(z[e]) <= g.palm_depth / 2)[:, None]
-    ok &= np.bincount(fde[hit], minlength=FD) == 0
+    ok &= np.bincount(fde[palm & (np.abs(y[e][:, None] - c[fde]) <= g.palm_width / 2)], minlength=FD) == 0
     ok = ok.reshape(K, A, D)
     c, w = c.reshape(K, A, D), w.reshape(K, A, D)
     if plane_offset is not None:
@@ -521,9 +521,13 @@ def candidates_from_cloud(
     idx = np.flatnonzero(keep)
     chosen = idx[_nms_indices(t[idx], R[idx], score[idx], cfg.nms_distance, cfg.nms_angle_deg)]
     if cfg.check_reach and cloud.T_base_cam is not None:
-        chosen = chosen[: cfg.reach_pool * cfg.max_candidates]
-        ok = _reachable(t[chosen], R[chosen], grasp_depth[chosen], cloud.T_base_cam, cfg.approach_clearance)
-        chosen = chosen[ok]
+        # The best max_candidates first; the rest of the pool only when some of those are out of reach.
+        pool, m = chosen[: cfg.reach_pool * cfg.max_candidates], cfg.max_candidates
+        chosen = pool[:0]
+        for part in (pool[:m], pool[m:]):
+            if len(part) and len(chosen) < m:
+                ok = _reachable(t[part], R[part], grasp_depth[part], cloud.T_base_cam, cfg.approach_clearance)
+                chosen = np.concatenate([chosen, part[ok]])
     chosen = chosen[: cfg.max_candidates]
     return [Grasp(t=t[i], R=R[i], width=float(width[i]), depth=float(grasp_depth[i]), score=float(score[i]),
                   height=cfg.gripper.finger_height,
