@@ -214,15 +214,22 @@ class Memory:
     when asked for) or from in-memory :class:`MemoryEntry` objects (tests, notebooks).
     """
 
-    def __init__(self, index: GestureIndex, bank: Bank | None = None, entries: Sequence[MemoryEntry] = ()):
+    def __init__(self, index: GestureIndex, bank: Bank | None = None, entries: Sequence[MemoryEntry] = (),
+                 table: pa.Table | None = None):
+        """``table``: the bank rows (:data:`ENTRY_COLUMNS`) behind ``index``, still encoded; entries are
+        decoded from it when first asked for, so a decision reads nothing from disk."""
         self.index = index
         self.bank = bank
         self._entries = {e.triplet_id: e for e in entries}
+        self._table = table
+        self._rows = {} if table is None else {t: i for i, t in enumerate(table.column("triplet_id").to_pylist())}
         self._embeddings: dict[str, dict[str, np.ndarray]] = {}
 
     @classmethod
     def from_bank(cls, bank: Bank, where: str | None = None, mirror: bool = True) -> Memory:
-        return cls(GestureIndex.from_bank(bank, where, mirror), bank=bank)
+        """The filtered ``bank`` view read once: gestures indexed, crops and masks kept encoded."""
+        table = query_bank(bank, ENTRY_COLUMNS, where)
+        return cls(GestureIndex.from_table(table, mirror), bank=bank, table=table)
 
     @classmethod
     def from_entries(cls, entries: Sequence[MemoryEntry], mirror: bool = True) -> Memory:
@@ -239,6 +246,10 @@ class Memory:
 
     def entries(self, ids: Sequence[str]) -> list[MemoryEntry]:
         """The decoded entries, in the order of ``ids``."""
+        held = [self._rows[i] for i in ids if i not in self._entries and i in self._rows]
+        if held:
+            for e in entries_from_table(self._table.take(held)):
+                self._entries[e.triplet_id] = e
         missing = [i for i in ids if i not in self._entries]
         if missing:
             if self.bank is None:
@@ -253,14 +264,16 @@ class Memory:
     def embeddings(self, ids: Sequence[str], embedder: ImageEmbedder) -> np.ndarray:
         """``(len(ids), D)`` float32 unit image embeddings of the source crops.
 
-        Read from ``BANK/embeddings/<embedder.name>/`` where precomputed (``membank embed``), otherwise
-        computed now and kept for the next call.
+        Read from ``BANK/embeddings/<embedder.name>/`` where precomputed (``membank embed``; all of the
+        memory's at the first call), otherwise computed now and kept for the next call.
         """
-        cache = self._embeddings.setdefault(embedder.name, {})
+        cache = self._embeddings.get(embedder.name)
+        if cache is None:
+            cache = self._embeddings[embedder.name] = {}
+            if self.bank is not None and embedder.name in self.bank.embedding_models():
+                # Every stored vector of the memory in one read, on the first use of this embedder.
+                cache.update(_stored_embeddings(self.bank, embedder.name, list(self.ids)))
         todo = [i for i in ids if i not in cache]
-        if todo and self.bank is not None and embedder.name in self.bank.embedding_models():
-            cache.update(_stored_embeddings(self.bank, embedder.name, todo))
-            todo = [i for i in ids if i not in cache]
         if todo:
             entries = self.entries(todo)
             vectors = embedder.embed([e.image for e in entries], [e.mask for e in entries])
