@@ -27,8 +27,8 @@ from pipeline.pointing import PointingError  # noqa: E402
 
 
 def main() -> None:
-    from pipeline.sim.episode import prepare_episode
-    from pipeline.sim.tasks import load_tasks
+    from pipeline.eval.episode import prepare_episode
+    from pipeline.eval.tasks import load_tasks
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--episodes", type=int, default=8, help="seeds per task")

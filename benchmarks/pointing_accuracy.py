@@ -44,7 +44,7 @@ def _hands(kind: str, rng: np.random.Generator):
             wrist = target + user * (0.3 + 0.18)
             kp = pointing_hand(wrist, target - wrist)
         else:
-            from pipeline.sim.gestures import GestureNoise, pointing_gesture
+            from pipeline.eval.user import GestureNoise, pointing_gesture
             from pipeline.sim.hand_model import HandModel
 
             kp = pointing_gesture(HandModel(), target, np.eye(4), INTRINSICS, rng, GestureNoise(0.0, 0.0, 0.0),

@@ -1,9 +1,9 @@
 """Grasp candidates executed on the simulated SR3, on single-object scenes of the synthetic world.
 
-For every category of the synthetic world (``--seeds`` scenes each, built by pipeline.sim.scenes), the
+For every category of the synthetic world (``--seeds`` scenes each, built by pipeline.eval.scenes), the
 scene is rendered by its static camera, candidates come from ``pipeline.candidates.generate_candidates``
 (default config, the object's mask for seeds), and the best ``--top-k`` are executed one after the other,
-each in the scene rebuilt afresh (``pipeline.sim.scenes.rebuild_scene``), until one lifts the object ≥ 10 cm
+each in the scene rebuilt afresh (``pipeline.eval.scenes.rebuild_scene``), until one lifts the object ≥ 10 cm
 with both fingers on it.
 
 Side by side, the baseline: one top-down grasp at the object's visible centroid with the fingers across
@@ -52,7 +52,7 @@ def baseline_grasp(obs, mask):
 def run_scene(task, seed: int, top_k: int, kind: str = "single") -> dict:
     from pipeline.candidates import generate_candidates
     from pipeline.robot.execute import execute_grasp
-    from pipeline.sim.scenes import build_scene, rebuild_scene
+    from pipeline.eval.scenes import build_scene, rebuild_scene
 
     scene = build_scene(task, kind, np.random.default_rng(seed))
     try:
@@ -97,7 +97,7 @@ def run_scene(task, seed: int, top_k: int, kind: str = "single") -> dict:
 
 
 def main() -> None:
-    from pipeline.sim.tasks import load_tasks
+    from pipeline.eval.tasks import load_tasks
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seeds", type=int, default=2, help="scenes per category")

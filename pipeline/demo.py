@@ -80,7 +80,7 @@ def main(argv: list[str] | None = None) -> None:
 
 
 def _seen_tasks() -> list[str]:
-    from pipeline.sim.tasks import load_tasks
+    from pipeline.eval.tasks import load_tasks
 
     return [name for name, t in load_tasks().items() if t.split == "seen"]
 

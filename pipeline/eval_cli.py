@@ -32,11 +32,19 @@ def _weights(items: list[str] | None) -> dict[str, str]:
     return out
 
 
+HANDS_HELP = ("How the person's gestures are sensed from their rendered frames: 'simulated' (the projected joints "
+              "plus a WiLoR-class detector's published error, lifted with depth) or 'mediapipe' (the real "
+              "MediaPipe detector on the rendered hand).")
+SPLIT_HELP = ("Episode seeds: 'dev' (seeds from 0; choose thresholds and designs here) or 'test' (seeds from 1000; "
+              "report these).")
+
+
 def episode(
     bank: Path = typer.Option(..., "--bank", help="Affordance memory bank (a folder made by `membank ingest`)."),
-    task: str = typer.Option(..., "--task", help="Task name from pipeline/sim/tables/tasks.csv, e.g. mug.handle."),
+    task: str = typer.Option(..., "--task", help="Task name from pipeline/eval/tasks.csv, e.g. mug.handle."),
     scene: str = typer.Option("clutter", "--scene", help="'single' (the object alone) or 'clutter' (3–6 objects)."),
-    seed: int = typer.Option(0, "--seed", help="Episode seed: same task, scene and seed → the same episode."),
+    seed: int = typer.Option(0, "--seed", help="Episode seed (dev 0–999, test 1000–1999): same task, scene and "
+                                               "seed → the same episode."),
     methods: list[str] | None = typer.Option(
         None, "--method", "-m",
         help="Method(s) to run on the episode (repeat or comma-separate): full, no_pointing, no_transfer, "
@@ -50,17 +58,18 @@ def episode(
         None, "--rrd", help="Write a rerun recording here (with several methods: one file per method, "
         "suffixed with its name)."),
     as_json: bool = typer.Option(False, "--json", help="Print the records as JSON lines instead of a summary."),
+    hands: str = typer.Option("simulated", "--hands", help=HANDS_HELP),
 ) -> None:
     """Run one grasp episode on the simulated SR3: scene → observation → pointing and grasp gestures →
     pipeline.decide → execution → score (success = lifted and held with both fingers on the intended part;
     DTM of the contact point against the part's mask)."""
-    from pipeline.eval import resolve_methods
-    from pipeline.sim.episode import run_episode
+    from pipeline.eval.episode import EpisodeConfig
+    from pipeline.eval.methods import resolve_methods, run_episode
 
     try:
         chosen = resolve_methods(_split(methods) or ["full"])
         records = run_episode(bank, task, scene, seed, chosen, backend=backend, weights=_weights(backend_weights),
-                              rrd=rrd)
+                              rrd=rrd, config=EpisodeConfig(hands=hands))
     except (FileNotFoundError, ValueError, KeyError) as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from None
@@ -78,7 +87,8 @@ def evaluate(
     out: Path = typer.Option(..., "--out", "-o", help="Results folder: episodes.jsonl (resume state), report.md, "
                                                       "report.json, sr.png."),
     episodes: int = typer.Option(10, "--episodes", "-n", help="Seeds per (task, scene)."),
-    seed: int = typer.Option(0, "--seed", help="First episode seed; episodes use seed … seed + n − 1."),
+    split: str = typer.Option("dev", "--split", help=SPLIT_HELP),
+    seed: int = typer.Option(0, "--seed", help="First seed within the split; episodes use seed … seed + n − 1."),
     tasks: list[str] | None = typer.Option(None, "--tasks", "-t", help="Tasks (default: every task of the table)."),
     scenes: list[str] | None = typer.Option(None, "--scenes", help="Scene kinds (default: single,clutter)."),
     methods: list[str] | None = typer.Option(
@@ -94,12 +104,16 @@ def evaluate(
     workers: int = typer.Option(min(2, os.cpu_count() or 1), "--workers", "-j", help="Worker processes."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show the progress bar."),
     report_only: bool = typer.Option(False, "--report-only", help="Only rewrite the report from episodes.jsonl."),
+    hands: str = typer.Option("simulated", "--hands", help=HANDS_HELP),
 ) -> None:
     """Evaluate GAT-Grasp in simulation: every task × scene × seed, every method on the same episodes;
     prints and writes the per-task SR table, the ablation/baseline table with 95% intervals (Wilson for SR,
-    bootstrap for DTM), seen vs unseen, and paired differences to the full pipeline. Resumable: re-run
-    the same command to finish an interrupted run."""
-    from pipeline.eval import EvalOptions, RecordStore, run_eval, write_report
+    bootstrap for DTM, in the full image and in the target crop), seen vs unseen, paired differences to the
+    full pipeline with their interval widths, and each method's stage funnel. Resumable: re-run the same
+    command to finish an interrupted run."""
+    from pipeline.eval.record import RecordStore
+    from pipeline.eval.report import write_report
+    from pipeline.eval.runner import EvalOptions, run_eval
 
     try:
         if report_only:
@@ -108,9 +122,9 @@ def evaluate(
             write_report(out, [], meta)
         else:
             options = EvalOptions(
-                bank=bank, out=out, episodes=episodes, seed=seed, tasks=_split(tasks) or None,
+                bank=bank, out=out, episodes=episodes, seed=seed, split=split, tasks=_split(tasks) or None,
                 scenes=_split(scenes) or None, methods=_split(methods) or None, backend=backend,
-                weights=_weights(backend_weights), workers=workers, progress=progress,
+                weights=_weights(backend_weights), workers=workers, progress=progress, hands=hands,
             )
             run_eval(options)
     except (FileNotFoundError, ValueError, KeyError) as exc:

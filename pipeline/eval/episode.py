@@ -1,23 +1,26 @@
-"""One grasp episode: scene → observation → gestures → decision → simulated SR3 → score.
+"""One grasp episode: scene → observation → the person's gestures, sensed → decision → simulated SR3 → score.
 
 ``prepare_episode(task, scene, seed)`` builds everything a method is judged on, once: the scene, the
-observation (with the intended part's mask) and the person's pointing and grasp gestures.
-``run_methods(prepared, methods, runtime)`` then runs each method (pipeline variant or baseline) on it: the
-decision, the execution, and the score. All methods of an episode see the same scene, gestures and noise,
-so their results are paired. Each execution gets a world of its own, rebuilt from the episode's seed and
-checked against the prepared one: a PyBullet snapshot restored in the world an earlier method ran in
-keeps some of that run's solver state, and a method's outcome then depended on which methods ran before
-it (mug.handle/clutter/0: the oracle's grasp left the mug 1 cm elsewhere after the full pipeline ran).
+observation the runtime crops from (no hand in it; the intended part's and object's masks kept for
+scoring), the person (:mod:`pipeline.eval.user`), their pointing and grasp gestures, each rendered into a
+frame of the same camera and sensed as a camera and detector would (:mod:`pipeline.eval.sensing`).
+``run_methods(prepared, methods, runtime)`` (:mod:`pipeline.eval.methods`) then runs each method on it:
+the decision, the execution, the score. All methods of an episode see the same scene, gestures and
+noise, so their results are paired. Each execution gets a world of its own, rebuilt from the episode's
+seed and checked against the prepared one: a PyBullet snapshot restored in the world an earlier method
+ran in keeps some of that run's solver state.
 
 Randomness: one generator per episode, ``numpy.random.default_rng([seed, crc32(task), crc32(scene)])``;
-the scene draws from it first, then the gestures. Same (task, scene, seed) → same episode, in any
-process and in any order. The grasp candidate sampler is seeded from the episode too.
+the scene draws from it first, then the point the person means, the person, the gestures and the
+detector's noise. Same (task, scene, seed) → same episode, in any process and in any order. The grasp
+candidate sampler is seeded from the episode too.
 
 Scoring (the paper's SR): **success** = the target object is lifted (≥ 10 cm) and held after the lift AND
-both fingers touch the intended part. **DTM** = Robo-ABC's distance-to-mask (:mod:`pipeline.metrics`)
-of the method's contact point against the intended part's mask in the full observation image (all
-methods share the image, so their DTMs are comparable; the paper's target-crop DTM would differ in
-scale between methods with and without a pointing ROI).
+both fingers touch the intended part. **DTM** = Robo-ABC's distance-to-mask (:mod:`pipeline.metrics`) of
+the method's contact point against the intended part's mask, twice: in the full observation image (the
+same frame for every method) and at the paper's scale, in the target crop (:func:`target_crop`: the
+intended object's box, squared and padded by :data:`CROP_PADDING`, the same crop for every method, as
+Robo-ABC scores a point on an object-centred image).
 """
 
 from __future__ import annotations
@@ -29,12 +32,16 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.eval.record import EpisodeRecord
+from pipeline.eval.sensing import DetectorNoise, GestureFrame, SensedHand, gesture_frame, sense
+from pipeline.eval.tasks import Task, intended_rotation
+from pipeline.eval.user import Variation, draw_person, grasp_gesture, grasp_target_for, pointing_gesture
 from pipeline.metrics import distance_to_mask
-from pipeline.sim.episode_record import EpisodeRecord
-from pipeline.sim.gestures import GRASP_SHOW_OFFSET, GestureNoise, grasp_gesture, pointing_gesture
-from pipeline.sim.tasks import Task, intended_rotation
 
 HOLD_SECONDS = 0.5  # after the lift, the object must still be held this long
+CROP_PADDING = 0.15  # of the object's box side, on every side of the target crop
+# A person holds a gesture where the camera sees this many of its joints (in frame, ≥ 10 cm away).
+JOINTS_IN_VIEW = 18
 
 
 def episode_rng(task: str, scene: str, seed: int) -> np.random.Generator:
@@ -47,12 +54,16 @@ class EpisodeConfig:
     """Knobs of an episode.
 
     Attributes:
-        noise: gesture noise (defaults justified in :mod:`pipeline.sim.gestures`).
+        variation: how the person's gestures vary (:class:`pipeline.eval.user.Variation`).
+        detector: the simulated detector's error (:class:`pipeline.eval.sensing.DetectorNoise`).
+        hands: how gestures are sensed: 'simulated' or 'mediapipe' (:mod:`pipeline.eval.sensing`).
         side: the person's hand.
         min_lift: how far the object must rise to count as lifted, metres.
     """
 
-    noise: GestureNoise = field(default_factory=GestureNoise)
+    variation: Variation = field(default_factory=Variation)
+    detector: DetectorNoise = field(default_factory=DetectorNoise)
+    hands: str = "simulated"
     side: str = "right"
     min_lift: float = 0.10
 
@@ -63,12 +74,16 @@ class PreparedEpisode:
 
     Attributes:
         task, scene_kind, seed: the episode.
-        scene: :class:`pipeline.sim.scenes.Scene` (its PyBullet client is live until :meth:`close`).
-        observation: the :class:`pipeline.observation.Observation` the runtime gets.
+        scene: :class:`pipeline.eval.scenes.Scene` (its PyBullet client is live until :meth:`close`).
+        observation: the :class:`pipeline.observation.Observation` the runtime crops from (no hand).
         part_mask: ``(H, W)`` bool intended part in the observation (scoring only).
-        pointing, grasp: the two gestures (:class:`pipeline.observation.HandPose`, camera frame).
+        object_mask: ``(H, W)`` bool the whole target object in the observation (scoring only).
+        objects: how many objects the scene holds (chance of picking the target is 1 / objects).
+        pointing, grasp: what the runtime sensed of the two gestures (:class:`SensedHand`; ``.pose`` None
+            when no hand was detected).
+        gestures: ``{'pointing', 'grasp'}`` → the rendered :class:`GestureFrame` with the true joints.
         target_cam: ``(3,)`` the point the person meant, camera frame.
-        R_intended_cam: ``(3, 3)`` the intended gripper orientation, camera frame.
+        R_intended_cam: ``(3, 3)`` the task's gripper orientation, camera frame (the oracle's only).
         candidate_seed: seed for the grasp candidate sampler.
         executed: the world of the latest execution (:func:`execute`), None before the first.
     """
@@ -79,8 +94,11 @@ class PreparedEpisode:
     scene: object
     observation: object
     part_mask: np.ndarray
-    pointing: object
-    grasp: object
+    object_mask: np.ndarray
+    objects: int
+    pointing: SensedHand
+    grasp: SensedHand
+    gestures: dict[str, GestureFrame]
     target_cam: np.ndarray
     R_intended_cam: np.ndarray
     candidate_seed: int
@@ -90,6 +108,10 @@ class PreparedEpisode:
     @property
     def key(self) -> str:
         return f"{self.task.name}/{self.scene_kind}/{self.seed}"
+
+    def gesture_errors(self) -> dict[str, float]:
+        """Mean 3-D joint error of each sensed gesture against the person's true joints, metres."""
+        return {name: getattr(self, name).error_3d(g.joints_cam) for name, g in self.gestures.items()}
 
     def close(self) -> None:
         self.scene.close()
@@ -107,11 +129,26 @@ def _target_pixel(mask: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return np.array([us[i], vs[i]], dtype=np.float64)
 
 
+def _in_view(camera):
+    """Whether ``camera`` sees :data:`JOINTS_IN_VIEW` of a hand's ``(21, 3)`` world joints."""
+    K = camera.intrinsics
+    w, h = K.size
+
+    def seen(joints_world: np.ndarray) -> bool:
+        cam = camera.to_camera(joints_world)
+        uv = K.project(cam)
+        ok = (cam[:, 2] > 0.10) & (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+        return int(ok.sum()) >= JOINTS_IN_VIEW
+
+    return seen
+
+
 def prepare_episode(task: Task, scene_kind: str, seed: int, config: EpisodeConfig | None = None,
-                    scene_config=None) -> PreparedEpisode:
-    """Build the episode's scene, observation and gestures (see the module docstring)."""
-    from pipeline.sim.hand_model import HandModel
-    from pipeline.sim.scenes import build_scene
+                    scene_config=None, detector=None) -> PreparedEpisode:
+    """Build the episode's scene, observation, person and sensed gestures (see the module docstring).
+
+    ``detector``: the hand detector for ``config.hands == 'mediapipe'`` (built once per process)."""
+    from pipeline.eval.scenes import TABLE_Z, build_scene
 
     cfg = config or EpisodeConfig()
     rng = episode_rng(task.name, scene_kind, seed)
@@ -121,6 +158,7 @@ def prepare_episode(task: Task, scene_kind: str, seed: int, config: EpisodeConfi
         t1 = time.perf_counter()
         obs, frame = scene.observe()
         part_mask = scene.part_mask(frame)
+        object_mask = obs.object_masks[task.category]
         t2 = time.perf_counter()
         K = obs.intrinsics
         T_base_cam = obs.T_base_cam
@@ -129,33 +167,44 @@ def prepare_episode(task: Task, scene_kind: str, seed: int, config: EpisodeConfi
         target_base = T_base_cam[:3, :3] @ target_cam + T_base_cam[:3, 3]
         R_base = intended_rotation(task, scene.part_points(), target_base=target_base,
                                    object_axis_base=scene.target.pose()[:3, 3])
-        model = HandModel(size=float(rng.uniform(0.9, 1.1)))
-        pointing = pointing_gesture(model, target_base, T_base_cam, K, rng, cfg.noise, side=cfg.side)
-        radius = next((g.radius for g in scene.target.model.grasps if g.part == task.part), None)
-        grasp = grasp_gesture(model, task.grasp_type, R_base, target_base + np.asarray(GRASP_SHOW_OFFSET),
-                              T_base_cam, K, rng, cfg.noise, side=cfg.side, radius=radius)
-        timings = {"scene": t1 - t0, "render": t2 - t1, "gestures": time.perf_counter() - t2}
+        person = draw_person(rng, cfg.side, cfg.variation)
+        seen = _in_view(scene.camera)
+        pointing_world = pointing_gesture(person, target_base, rng, cfg.variation, in_view=seen)
+        target = grasp_target_for(scene.target.model.grasps, task.part, task.grasp_type)
+        grasp_world = grasp_gesture(person, target, scene.target.pose(), rng, cfg.variation, TABLE_Z, in_view=seen)
+        t3 = time.perf_counter()
+        gestures = {"pointing": gesture_frame(scene, pointing_world, person),
+                    "grasp": gesture_frame(scene, grasp_world, person)}
+        t4 = time.perf_counter()
+        sensed = {name: sense(g, K, rng, cfg.hands, cfg.detector, detector) for name, g in gestures.items()}
+        timings = {"scene": t1 - t0, "render": t2 - t1, "gestures": t3 - t2, "gesture_frames": t4 - t3,
+                   "sensing": time.perf_counter() - t4}
         return PreparedEpisode(
-            task, scene_kind, seed, scene, obs, part_mask, pointing, grasp, target_cam,
-            T_base_cam[:3, :3].T @ R_base, int(rng.integers(2**31)), timings,
+            task, scene_kind, seed, scene, obs, part_mask, object_mask, len(scene.objects), sensed["pointing"],
+            sensed["grasp"], gestures, target_cam, T_base_cam[:3, :3].T @ R_base, int(rng.integers(2**31)), timings,
         )
     except BaseException:
         scene.close()
         raise
 
 
-@dataclass
-class MethodDecision:
-    """What a method decided: its contact point (observation px), grasp (camera frame) and provenance."""
+def target_crop(object_mask: np.ndarray) -> tuple[int, int, int, int]:
+    """``(x0, y0, x1, y1)`` the square crop round the target object used for the crop-scale DTM."""
+    vs, us = np.nonzero(object_mask)
+    x0, x1, y0, y1 = us.min(), us.max() + 1, vs.min(), vs.max() + 1
+    side = max(x1 - x0, y1 - y0) * (1 + 2 * CROP_PADDING)
+    cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
+    return (int(np.floor(cx - side / 2)), int(np.floor(cy - side / 2)),
+            int(np.ceil(cx + side / 2)), int(np.ceil(cy + side / 2)))
 
-    point: np.ndarray | None
-    grasp: object | None
-    retrieved: list[str] = field(default_factory=list)
-    backend: str = ""
-    timings: dict[str, float] = field(default_factory=dict)
-    decision: object | None = None
-    error: str | None = None
-    outcome: str | None = None
+
+def crop_dtm(part_mask: np.ndarray, object_mask: np.ndarray, point) -> float:
+    """DTM of ``point`` (observation px) against the part, in :func:`target_crop`'s frame and diagonal."""
+    from pipeline.pointing import crop_with_padding
+
+    box = target_crop(object_mask)
+    crop = crop_with_padding(part_mask.astype(np.uint8), box, 0).astype(bool)
+    return distance_to_mask(crop, (float(point[0]) - box[0], float(point[1]) - box[1]))
 
 
 def _outcome_of(result, held_target: bool, part_contact: bool) -> str:
@@ -185,11 +234,11 @@ def _finger_parts(scene) -> tuple[set[int], set[int]]:
 
 def execute(prep: PreparedEpisode, grasp, min_lift: float = 0.10) -> dict:
     """Run ``grasp`` (camera frame) on the simulated SR3 in a fresh copy of the episode's world
-    (:func:`pipeline.sim.scenes.rebuild_scene`, kept as ``prep.executed`` until the next execution); the
+    (:func:`pipeline.eval.scenes.rebuild_scene`, kept as ``prep.executed`` until the next execution); the
     scoring facts."""
+    from pipeline.eval.scenes import rebuild_scene
     from pipeline.robot import sr3
     from pipeline.robot.execute import ExecuteConfig, execute_grasp
-    from pipeline.sim.scenes import rebuild_scene
 
     if prep.executed is not None:
         prep.executed.close()
@@ -217,26 +266,42 @@ def execute(prep: PreparedEpisode, grasp, min_lift: float = 0.10) -> dict:
     }
 
 
-def score(prep: PreparedEpisode, method: str, decided: MethodDecision, min_lift: float = 0.10) -> EpisodeRecord:
-    """Execute a method's decision and turn it into an :class:`EpisodeRecord`."""
+# Outcomes in which the arm carried out the grasp (reached it without hitting the scene first).
+EXECUTED = ("success", "wrong_part", "slipped", "no_contact")
+
+
+def score(prep: PreparedEpisode, method: str, decided, min_lift: float = 0.10) -> EpisodeRecord:
+    """Execute a method's decision (:class:`pipeline.eval.methods.MethodDecision`) and turn it into an
+    :class:`EpisodeRecord`, funnel included (the decision's own stages, then contact, execution, success)."""
+    errors = prep.gesture_errors()
     rec = EpisodeRecord(prep.task.name, prep.scene_kind, prep.seed, method, split=prep.task.split,
-                        backend=decided.backend, retrieved=list(decided.retrieved), timings=dict(decided.timings))
+                        backend=decided.backend, retrieved=list(decided.retrieved), timings=dict(decided.timings),
+                        objects=prep.objects,
+                        gesture_error_mm={k: None if v != v else round(1000 * v, 2) for k, v in errors.items()})
+    funnel = dict(decided.stages)
     if decided.point is not None:
         rec.point = [float(decided.point[0]), float(decided.point[1])]
         rec.dtm = distance_to_mask(prep.part_mask, decided.point)
+        rec.dtm_crop = crop_dtm(prep.part_mask, prep.object_mask, decided.point)
+        funnel["contact_on_part"] = rec.dtm == 0.0
+    else:
+        funnel["contact_on_part"] = False
     if decided.grasp is None:
         rec.outcome = decided.outcome or ("error" if decided.error else "no_grasp")
         rec.error = decided.error
-        return rec
-    t = time.perf_counter()
-    facts = execute(prep, decided.grasp, min_lift)
-    rec.timings["execute"] = time.perf_counter() - t
-    rec.outcome = facts["outcome"]
-    rec.lifted = facts["lifted"]
-    rec.part_contact = facts["part_contact"]
-    rec.success = rec.outcome == "success"
-    if facts["message"] and not rec.success:
-        rec.error = facts["message"]
+    else:
+        t = time.perf_counter()
+        facts = execute(prep, decided.grasp, min_lift)
+        rec.timings["execute"] = time.perf_counter() - t
+        rec.outcome = facts["outcome"]
+        rec.lifted = facts["lifted"]
+        rec.part_contact = facts["part_contact"]
+        rec.success = rec.outcome == "success"
+        if facts["message"] and not rec.success:
+            rec.error = facts["message"]
+    funnel["executed"] = rec.outcome in EXECUTED
+    funnel["success"] = rec.success
+    rec.funnel = funnel
     return rec
 
 
@@ -245,10 +310,9 @@ def after_image(prep: PreparedEpisode) -> np.ndarray:
     return (prep.executed or prep.scene).render().rgb
 
 
-def write_rrd(path: str | Path, prep: PreparedEpisode, record: EpisodeRecord, decided: MethodDecision,
-              bank=None) -> Path:
-    """One episode and method as a rerun recording: the grasp recorder's stages plus the intended part, the
-    outcome and the camera's view after the lift."""
+def write_rrd(path: str | Path, prep: PreparedEpisode, record: EpisodeRecord, decided, bank=None) -> Path:
+    """One episode and method as a rerun recording: the two gesture frames as the camera saw them, the
+    grasp recorder's stages, the intended part, the outcome and the camera's view after the lift."""
     import rerun as rr
 
     from pipeline.grasp_recording import POINTING_COLOUR, GraspRecorder, RetrievedView
@@ -258,9 +322,15 @@ def write_rrd(path: str | Path, prep: PreparedEpisode, record: EpisodeRecord, de
     obs = prep.observation
     rec.observation(obs)
     rec.rec.log("scene/camera/image/intended_part", rr.SegmentationImage(prep.part_mask.astype(np.uint8)))
+    for name, g in prep.gestures.items():
+        rec.rec.log(f"gestures/{name}/image", rr.Image(g.frame.rgb))
+        sensed = getattr(prep, name)
+        if sensed.keypoints_2d is not None:
+            rec.rec.log(f"gestures/{name}/image/keypoints", rr.Points2D(sensed.keypoints_2d, radii=2.0))
     d = decided.decision
     rec.rec.set_time("stage", sequence=1)
-    rec.hand("pointing", prep.pointing, POINTING_COLOUR)
+    if prep.pointing.pose is not None:
+        rec.hand("pointing", prep.pointing.pose, POINTING_COLOUR)
     if d is not None and d.target_pixel is not None:
         x0, y0, x1, y1 = d.roi_box
         rec.rec.log("scene/camera/image/roi", rr.Boxes2D(array=[x0, y0, x1, y1], array_format=rr.Box2DFormat.XYXY,
@@ -278,7 +348,7 @@ def write_rrd(path: str | Path, prep: PreparedEpisode, record: EpisodeRecord, de
         pts = d.transferred_points if d is not None and d.transferred_points is not None else [decided.point]
         rec.transfer(np.asarray(pts), d.roi_box if d is not None else None,
                      d.contact_point if d is not None else None)
-    rec.rotation(prep.grasp, d.R_h if d is not None else None, d.contact_point if d is not None else None)
+    rec.rotation(prep.grasp.pose, d.R_h if d is not None else None, d.contact_point if d is not None else None)
     if d is not None and d.candidates:
         rec.candidates(d.candidates)
     dtm = "–" if record.dtm != record.dtm else f"{record.dtm:.3f}"
@@ -293,205 +363,3 @@ def write_rrd(path: str | Path, prep: PreparedEpisode, record: EpisodeRecord, de
     rec.chosen(decided.grasp, summary)
     rec.rec.log("episode/after", rr.Image(after_image(prep)))
     return rec.close()
-
-
-# ------------------------------------------------------------------------------------------- methods
-
-
-class Runtime:
-    """What deciding needs, built once per process: the bank, feature backends, and per-method configs.
-
-    Args:
-        bank: path of the affordance memory bank.
-        backend: the default feature backend name (None = the runtime's default).
-        weights: backend name → local weights path, for model backends.
-        candidate_config: overrides of the grasp candidate sampler (a lighter budget than the runtime's
-            default keeps an evaluation affordable on a laptop; see :data:`EVAL_CANDIDATES`).
-    """
-
-    def __init__(self, bank, backend: str | None = None, weights: dict[str, str] | None = None,
-                 candidate_config: dict | None = None, min_lift: float = 0.10) -> None:
-        from membank.bank import Bank
-
-        self.bank = Bank.open(bank)
-        self.backend = backend
-        self.weights = dict(weights or {})
-        self.candidate_config = dict(EVAL_CANDIDATES if candidate_config is None else candidate_config)
-        self.min_lift = min_lift
-        self._categories: dict[str, str] | None = None
-
-    def bank_category(self, category: str) -> str | None:
-        """The bank's category name for a synthetic-world category (its HOI4D name), if the bank has it."""
-        if self._categories is None:
-            from pipeline.sim.catalog import categories
-
-            con = self.bank.connect()
-            try:
-                present = {r[0] for r in con.execute("SELECT DISTINCT category FROM bank").fetchall()}
-            finally:
-                con.close()
-            # The bank names a category by its HOI4D name, or by its id where the official table has no name.
-            self._categories = {}
-            for n, c in categories().items():
-                for label in (c.hoi4d_name, c.hoi4d_id):
-                    if label in present:
-                        self._categories[n] = label
-                        break
-        return self._categories.get(category)
-
-    def decide(self, prep: PreparedEpisode, method) -> MethodDecision:
-        """Run ``method`` (a :class:`pipeline.eval.Method`) on the episode's observation and gestures."""
-        if method.retrieval == "random":
-            return self._random_point(prep)
-        if method.retrieval == "oracle":
-            return self._oracle(prep)
-        return self._pipeline(prep, method)
-
-    def decide_config(self, prep: PreparedEpisode, method):
-        """The :class:`pipeline.decide.DecideConfig` of ``method`` on this episode."""
-        from pipeline.decide import DecideConfig
-
-        retrieval, category = method.retrieval, None
-        if retrieval == "category":
-            # RAM's language level: the task names the object, so filter the bank to its category. A category
-            # the bank lacks (an unseen one) leaves RAM with image retrieval over the whole bank.
-            category = self.bank_category(prep.task.category)
-            if category is None:
-                retrieval = "image"
-        extra = {"fuse": method.fuse} if method.fuse else {}
-        return DecideConfig(
-            pointing=method.pointing, grasp_gesture=method.grasp_gesture, transfer=method.transfer,
-            rotation=method.rotation, generator=method.generator, retrieval=retrieval, category=category,
-            backend=method.backend or self.backend or DecideConfig.backend, weights=self.weights,
-            tta=method.tta, attention_sigma=ATTENTION_SIGMA,
-            candidate_config=self.candidates_config(prep.candidate_seed), **extra,
-        )
-
-    def _pipeline(self, prep: PreparedEpisode, method) -> MethodDecision:
-        from pipeline.decide import decide
-        from pipeline.pointing import PointingError
-
-        cfg = self.decide_config(prep, method)
-        pointing = prep.pointing if method.pointing else None
-        grasp = prep.grasp if method.grasp_gesture else None
-        try:
-            d = decide(prep.observation, pointing, grasp, self.bank, cfg)
-        except PointingError as exc:
-            return MethodDecision(None, None, error=str(exc), outcome="pointing_failed")
-        except ValueError as exc:  # no triplet passes the filter, no depth under the contact point
-            return MethodDecision(None, None, error=str(exc), outcome="no_grasp")
-        return MethodDecision(d.contact_pixel, d.grasp, retrieved=list(d.retrieved_ids[:5]), backend=d.backend,
-                              timings=dict(d.timings), decision=d)
-
-    def candidates_config(self, seed: int):
-        from dataclasses import replace
-
-        from pipeline.candidates import CandidateConfig
-
-        return replace(CandidateConfig(), seed=seed, **self.candidate_config)
-
-    def _oracle(self, prep: PreparedEpisode) -> MethodDecision:
-        """Reference, not a method: the point the person meant and the intended orientation, then the same
-        generator and selection as the full pipeline. Its SR is the ceiling the execution side allows."""
-        from pipeline.candidates import generate_candidates
-        from pipeline.grasp import select_grasp
-
-        t0 = time.perf_counter()
-        pixel = prep.observation.intrinsics.project(prep.target_cam)
-        cands = generate_candidates(prep.observation, self.candidates_config(prep.candidate_seed),
-                                    attention_center=prep.target_cam, attention_sigma=ATTENTION_SIGMA)
-        timings = {"candidates": time.perf_counter() - t0}
-        if not cands:
-            return MethodDecision(pixel, None, backend="none", timings=timings, outcome="no_grasp")
-        _, grasp = select_grasp(cands, prep.R_intended_cam, ORACLE_LAMBDA, attention_center=prep.target_cam,
-                                attention_sigma=ATTENTION_SIGMA)
-        return MethodDecision(pixel, grasp, backend="none", timings=timings)
-
-    def _random_point(self, prep: PreparedEpisode) -> MethodDecision:
-        """Baseline: a uniformly random object pixel in the pointed ROI, then the grasp generator around it.
-
-        "Object pixel" = valid depth more than :data:`RANDOM_POINT_MIN_HEIGHT` above the table plane (the
-        robot knows its table; without this, most draws land on the table and the baseline is a straw man).
-        No gesture: candidates are ranked by score and attention alone.
-        """
-        from membank.camera import depth_to_points
-        from pipeline.candidates import generate_candidates
-        from pipeline.grasp import select_grasp
-        from pipeline.pointing import PointingError, locate_target
-
-        t0 = time.perf_counter()
-        obs = prep.observation
-        try:
-            pointed = locate_target(prep.pointing, obs)
-        except PointingError as exc:
-            return MethodDecision(None, None, error=str(exc), outcome="pointing_failed")
-        x0, y0, x1, y1 = pointed.roi_box
-        h, w = obs.depth.shape
-        x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
-        pts = depth_to_points(obs.depth, obs.intrinsics)[y0:y1, x0:x1]
-        T = obs.T_base_cam
-        height = pts @ T[2, :3] + T[2, 3]
-        ok = (obs.depth[y0:y1, x0:x1] > 0) & (height > RANDOM_POINT_MIN_HEIGHT)
-        vs, us = np.nonzero(ok)
-        if len(us) == 0:
-            return MethodDecision(None, None, error="no object pixel in the pointed region", outcome="no_grasp")
-        rng = np.random.default_rng([prep.candidate_seed, 1])
-        i = int(rng.integers(len(us)))
-        pixel = np.array([us[i] + x0, vs[i] + y0], dtype=np.float64)
-        point = pts[vs[i], us[i]]
-        t1 = time.perf_counter()
-        cands = generate_candidates(obs, self.candidates_config(prep.candidate_seed), attention_center=point,
-                                    attention_sigma=ATTENTION_SIGMA)
-        timings = {"pointing": t1 - t0, "candidates": time.perf_counter() - t1}
-        if not cands:
-            return MethodDecision(pixel, None, backend="none", timings=timings, outcome="no_grasp")
-        _, grasp = select_grasp(cands, None, 0.0, attention_center=point, attention_sigma=ATTENTION_SIGMA)
-        return MethodDecision(pixel, grasp, backend="none", timings=timings)
-
-
-RANDOM_POINT_MIN_HEIGHT = 0.005
-ATTENTION_SIGMA = 0.03
-ORACLE_LAMBDA = 1.0
-
-# The grasp sampler budget of the evaluation: about a tenth of the runtime default's work per call, which
-# kept oracle success on 5 cluttered tasks (4/5 vs 3/5 with the default budget) at a quarter of the time.
-EVAL_CANDIDATES = {"num_seeds": 24, "approach_azimuths": 4, "num_angles": 6, "depths": (0.015, 0.03)}
-
-
-def run_methods(prep: PreparedEpisode, methods, runtime: Runtime, rrd: str | Path | None = None) -> list[EpisodeRecord]:
-    """Every method on one prepared episode, in order; a failing method is recorded and the others go on."""
-    records = []
-    for method in methods:
-        t = time.perf_counter()
-        try:
-            decided = runtime.decide(prep, method)
-        except Exception as exc:  # one method's failure must not cost the episode's other methods
-            decided = MethodDecision(None, None, error=f"{type(exc).__name__}: {exc}")
-        decided.timings.setdefault("decide", time.perf_counter() - t)
-        rec = score(prep, method.name, decided, runtime.min_lift)
-        rec.timings.update({f"prepare_{k}": v for k, v in prep.timings.items()})
-        records.append(rec)
-        if rrd is not None:
-            path = Path(rrd)
-            if len(methods) > 1:
-                path = path.with_name(f"{path.stem}.{method.name.replace(':', '_')}{path.suffix or '.rrd'}")
-            path.parent.mkdir(parents=True, exist_ok=True)
-            write_rrd(path, prep, rec, decided, runtime.bank)
-    return records
-
-
-def run_episode(bank, task: str, scene: str, seed: int, methods, backend: str | None = None,
-                weights: dict[str, str] | None = None, rrd: str | Path | None = None,
-                config: EpisodeConfig | None = None, tasks_csv=None) -> list[EpisodeRecord]:
-    """``membank episode``: prepare one episode, run ``methods`` on it, optionally write rerun recordings."""
-    from pipeline.sim.tasks import TASKS_CSV, load_tasks
-
-    table = load_tasks(tasks_csv or TASKS_CSV)
-    if task not in table:
-        raise ValueError(f"unknown task {task!r}; known: {', '.join(table)}")
-    runtime = Runtime(bank, backend, weights)
-    prep = prepare_episode(table[task], scene, seed, config)
-    try:
-        return run_methods(prep, methods, runtime, rrd)
-    finally:
-        prep.close()

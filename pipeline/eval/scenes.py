@@ -5,14 +5,14 @@ Layout (PyBullet world = the robot's base frame, z up, metres)::
             camera (0.84, 0, 0.50), looking at (0.44, 0, 0)
                          │
       ┌──────── table top z = 0, x ∈ [0.10, 1.00], y ∈ [−0.55, 0.55] ────────┐
-      │   target in x ∈ [0.33, 0.55], y ∈ [−0.17, 0.17]; others x ∈ [0.28, 0.62], │
-      │   y ∈ [−0.22, 0.22]; footprints (x–y boxes + 15 mm) never overlap      │
+      │   every object, target included, in x ∈ [0.30, 0.60], y ∈ [−0.20, 0.20] │
+      │   (placed in a random order); footprints (x–y boxes + 15 mm) never overlap │
       └────────────────────────────────────────────────────────────────────────┘
     SR3 base at the origin, facing +x
 
 The camera sits across the table from the robot, as the paper's statically mounted camera that sees both
 the scene and the person's hands; ``T_base_cam`` is known exactly. A user stands at the robot's left
-(+y) to point (see :mod:`pipeline.sim.gestures`).
+(+y) to point (see :mod:`pipeline.eval.user`).
 
 Scenes: ``single`` (the task's object alone) and ``clutter`` (the task's object plus 2–5 distractors of
 other categories, so 3–6 objects). Every object is a fresh sample of the synthetic world's parameter
@@ -28,23 +28,22 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from membank.camera import Intrinsics
+from pipeline.eval.tasks import Task
 from pipeline.observation import Observation
-from pipeline.sim.tasks import Task
 
 SCENE_KINDS = ("single", "clutter")
 TABLE_Z = 0.0
 TABLE_CENTRE = (0.55, 0.0)
 TABLE_HALF = (0.45, 0.55, 0.025)
 TABLE_RGBA = (0.78, 0.74, 0.66, 1.0)
-WORKSPACE_X = (0.33, 0.55)
-WORKSPACE_Y = (-0.17, 0.17)
-# Distractors may stand a little outside the target's workspace (still on the table, mostly in reach).
-CLUTTER_X = (0.28, 0.62)
-CLUTTER_Y = (-0.22, 0.22)
+# Where every object may stand (the SR3 reaches all of it from above).
+LAYOUT_X = (0.30, 0.60)
+LAYOUT_Y = (-0.20, 0.20)
 CAMERA_EYE = (0.84, 0.0, 0.50)
 CAMERA_TARGET = (0.44, 0.0, 0.0)
-# A 640×480 RGB-D camera of the RealSense D435 class (≈ 56° horizontal field of view).
-CAMERA_INTRINSICS = Intrinsics(fx=600.0, fy=600.0, cx=319.5, cy=239.5, width=640, height=480)
+# A 640×480 RGB-D camera with a 71° × 56° field of view, between a RealSense D435's colour (69° × 42°) and
+# depth (87° × 58°) cameras: wide enough to see the whole layout and the person's hands above it.
+CAMERA_INTRINSICS = Intrinsics(fx=450.0, fy=450.0, cx=319.5, cy=239.5, width=640, height=480)
 CLUTTER_OBJECTS = (3, 6)
 MIN_VISIBLE_PART_PIXELS = 80
 MIN_GAP = 0.015
@@ -174,22 +173,22 @@ def _pose(x: float, y: float, yaw: float, z: float = TABLE_Z + 0.002) -> np.ndar
 
 
 def _place(models: list, rng: np.random.Generator, tries: int = 100) -> list[tuple[float, float, float]] | None:
-    """Table poses ``(x, y, yaw)`` whose footprints do not overlap: the first model (the target) centred in
-    the workspace, the others anywhere in the clutter area; None when they do not fit."""
+    """Table poses ``(x, y, yaw)`` (in ``models``' order) whose footprints do not overlap, every one drawn
+    from the same area and placed in a random order; None when they do not fit."""
+    order = rng.permutation(len(models))
     placed: list[np.ndarray] = []
-    poses = []
-    for i, model in enumerate(models):
-        xs, ys = (WORKSPACE_X, WORKSPACE_Y) if i == 0 else (CLUTTER_X, CLUTTER_Y)
+    poses: dict[int, tuple[float, float, float]] = {}
+    for i in order:
         for _ in range(tries):
-            x, y, yaw = rng.uniform(*xs), rng.uniform(*ys), rng.uniform(-np.pi, np.pi)
-            quad = _footprint(model, x, y, yaw, MIN_GAP)
+            x, y, yaw = rng.uniform(*LAYOUT_X), rng.uniform(*LAYOUT_Y), rng.uniform(-np.pi, np.pi)
+            quad = _footprint(models[i], x, y, yaw, MIN_GAP)
             if not any(_overlap(quad, q) for q in placed):
                 placed.append(quad)
-                poses.append((x, y, yaw))
+                poses[int(i)] = (x, y, yaw)
                 break
         else:
             return None
-    return poses
+    return [poses[i] for i in range(len(models))]
 
 
 def _table(client: int) -> int:
@@ -207,16 +206,9 @@ def _upright(obj, max_tilt_deg: float = 25.0) -> bool:
     return float(obj.pose()[2, 2]) > np.cos(np.radians(max_tilt_deg))
 
 
-def _in_workspace(obj, margin: float = 0.04) -> bool:
-    x, y = obj.pose()[:2, 3]
-    return (WORKSPACE_X[0] - margin <= x <= WORKSPACE_X[1] + margin) and (
-        WORKSPACE_Y[0] - margin <= y <= WORKSPACE_Y[1] + margin
-    )
-
-
 def build_scene(task: Task, kind: str, rng: np.random.Generator, config: SceneConfig | None = None,
                 accept_try: int | None = None) -> Scene:
-    """A seeded scene for ``task``: objects sampled, placed, settled, the intended part in view.
+    """A seeded scene for ``task``: objects sampled, placed, settled, all upright, the intended part in view.
 
     Args:
         task: the task (its category is the target object).
@@ -266,7 +258,7 @@ def build_scene(task: Task, kind: str, rng: np.random.Generator, config: SceneCo
             if accept_try is not None:
                 if attempt == accept_try:
                     return scene
-            elif _upright(objects[0]) and _in_workspace(objects[0]):
+            elif all(_upright(obj) for obj in objects):
                 frame = scene.render()
                 if int(scene.part_mask(frame).sum()) >= cfg.min_visible_part_pixels:
                     return scene

@@ -1,6 +1,6 @@
 """Grasp tasks of the episode suite: which part of which category to grasp, how a person would show it.
 
-A task (``pipeline/sim/tables/tasks.csv``) names a category and part of the synthetic world, the grasp type
+A task (``pipeline/eval/tasks.csv``) names a category and part of the synthetic world, the grasp type
 the person shows with the grasp gesture (a named pose of the parametric hand), and the intended gripper
 orientation as two words:
 
@@ -11,7 +11,9 @@ orientation as two words:
   for ``side``, ``horizontal`` or ``vertical``.
 
 The words become a rotation in the base frame from the part's own geometry (:func:`intended_rotation`), so
-a task means the same thing for every instance, pose and size of its object.
+a task means the same thing for every instance, pose and size of its object. Only the oracle reference row
+and the scoring use it: the simulated person (:mod:`pipeline.eval.user`) never sees an intended gripper
+orientation, they show the hand they would hold the part with.
 """
 
 from __future__ import annotations
@@ -22,9 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.sim.catalog import TABLES_DIR
-
-TASKS_CSV = TABLES_DIR / "tasks.csv"
+TASKS_CSV = Path(__file__).resolve().parent / "tasks.csv"
 
 APPROACHES = ("down", "side")
 CLOSINGS = {"down": ("across", "along", "radial"), "side": ("horizontal", "vertical")}

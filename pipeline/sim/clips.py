@@ -55,7 +55,8 @@ from membank.camera import Intrinsics
 from membank.hand import NUM_JOINTS, HandSide
 from membank.ingest.hoi4d.writer import Event, WriterOptions, write_clip, write_release_list
 from pipeline.sim.catalog import RIGHT_HAND_INDEX, category, seen_categories
-from pipeline.sim.hand_model import Articulation, HandModel
+from pipeline.sim.hand_model import SKIN_TONES, Articulation, HandModel
+from pipeline.sim.hand_placement import ranked_placements
 from pipeline.sim.hand_rig import HandRig
 from pipeline.sim.objects import GraspTarget, ObjectModel, SpawnedObject, build_object
 from pipeline.sim.render import Camera, RenderedFrame, composite, kinect2_intrinsics, render
@@ -77,7 +78,6 @@ _MANO_FINGERS = ("index", "middle", "pinky", "ring", "thumb")
 TABLE_TOP_Z = 0.0
 # A contact point counts as visible when the surface seen at its pixel is at most this much nearer (m).
 VISIBLE_CONTACT_DEPTH = 0.025
-SKIN_TONES = ((0.86, 0.68, 0.56), (0.76, 0.57, 0.45), (0.62, 0.45, 0.34), (0.93, 0.78, 0.67))
 
 
 @dataclass(frozen=True)
@@ -237,8 +237,8 @@ def _choose_grasp(
     """Pick a grasp target by weight, then the object yaw and the grasp's yaw/tilt/flip a person filming
     themselves would use.
 
-    Two stages: 64 random candidates scored for comfort (forearm towards the user, no joint under the
-    table, approach across the line of sight); the best 12 are rendered at quarter size and scored for
+    Two stages: 64 placements ranked for comfort (:func:`pipeline.sim.hand_placement.ranked_placements`,
+    the rule the evaluation's person follows too); the best 12 are rendered at quarter size and scored for
     what the camera sees: little of the object hidden by the hand, the contacts on the grasped part in
     view (on the part or on the hand–part boundary), the band where hand and object meet in the image
     close to the contacts and on the grasped part (a clear view of the grasp), the hand in the frame.
@@ -247,27 +247,9 @@ def _choose_grasp(
     weights = np.array([g.weight for g in model.grasps])
     target = model.grasps[int(rng.choice(len(weights), p=weights / weights.sum()))]
     name = target.grasp_type
-    site_in_hand = hand.grasp_site(name, side, target.radius)
     art = hand.articulation(name, target.radius)
-    local = hand.local_keypoints(art, side)
-    eye = camera.T_world_cam[:3, 3]
-    user = _user_position(camera)
-    flip = _pose(Rotation.from_euler("z", np.pi).as_matrix(), np.zeros(3))
-    candidates = []
-    for _ in range(64):
-        T_world_obj = _pose(Rotation.from_euler("z", rng.uniform(-np.pi, np.pi)).as_matrix(), [0, 0, TABLE_TOP_Z])
-        site = T_world_obj @ target.site(rng.uniform(*target.yaw_range), rng.uniform(*target.tilt_range))
-        if rng.random() < 0.5:
-            site = site @ flip
-        wrist = site @ np.linalg.inv(site_in_hand)
-        kp = local @ wrist[:3, :3].T + wrist[:3, 3]
-        to_user = user - wrist[:3, 3]
-        score = float(-wrist[:3, 0] @ to_user / np.linalg.norm(to_user))
-        view = site[:3, 3] - eye
-        score -= 0.7 * abs(float(site[:3, 2] @ view / np.linalg.norm(view)))
-        score -= 40.0 * max(0.0, TABLE_TOP_Z + 0.004 - float(kp[:, 2].min()))
-        candidates.append((score + rng.normal(0.0, 0.05), T_world_obj, wrist, site, kp))
-    candidates.sort(key=lambda c: -c[0])
+    candidates = ranked_placements(hand, target, side, _user_position(camera), camera.T_world_cam[:3, 3], rng,
+                                   table_z=TABLE_TOP_Z, articulation=art)
     small = Camera(
         camera.intrinsics.resize(camera.intrinsics.width // 4, camera.intrinsics.height // 4),
         camera.T_world_cam,
@@ -277,7 +259,9 @@ def _choose_grasp(
     k = small.intrinsics
     link = obj.link_of_part[target.part]
     best, best_score = None, -np.inf
-    for comfort, T_world_obj, wrist, site, kp in candidates[:12]:
+    for placement in candidates[:12]:
+        comfort, wrist, site, kp = placement.comfort, placement.wrist, placement.site, placement.keypoints
+        T_world_obj = placement.T_world_obj
         obj.set_pose(T_world_obj)
         rig.hide()
         still = render(obj.client, small)
@@ -317,14 +301,7 @@ def _choose_grasp(
     if best is None:
         raise RuntimeError(f"no {name} grasp of the {model.category} {target.part} touches it")
     obj.set_pose(best[0])
-    return _Grasp(target, best[1], _jitter(art, rng, np.radians(3.0)), best[2], best[0])
-
-
-def _jitter(art: Articulation, rng, sigma: float) -> Articulation:
-    def j(x):
-        return type(x)(*(v + rng.normal(0.0, sigma) for v in x.__dict__.values()))
-
-    return Articulation(j(art.thumb), j(art.index), j(art.middle), j(art.ring), j(art.pinky))
+    return _Grasp(target, best[1], art.jittered(rng, np.radians(3.0)), best[2], best[0])
 
 
 def _smooth(t: float) -> float:

@@ -102,6 +102,8 @@ PALM_THICKNESS = 0.024
 FOREARM_LENGTH = 0.08
 FOREARM_RADIUS = 0.024
 SKIN_RGBA = (0.86, 0.68, 0.56, 1.0)
+# Skin tones (RGB) people of the synthetic world are drawn from.
+SKIN_TONES = ((0.86, 0.68, 0.56), (0.76, 0.57, 0.45), (0.62, 0.45, 0.34), (0.93, 0.78, 0.67))
 
 
 @dataclass(frozen=True)
@@ -148,6 +150,14 @@ class Articulation:
             return type(a)(*(x + (y - x) * t for x, y in zip(a.__dict__.values(), b.__dict__.values(), strict=True)))
 
         return Articulation(*(mix(getattr(self, f), getattr(other, f)) for f in ("thumb", *_LONG_FINGERS)))
+
+    def jittered(self, rng: np.random.Generator, sigma: float) -> Articulation:
+        """Every joint angle plus independent N(0, σ²) radians (no two people hold a part identically)."""
+
+        def j(x):
+            return type(x)(*(v + rng.normal(0.0, sigma) for v in x.__dict__.values()))
+
+        return Articulation(*(j(getattr(self, f)) for f in ("thumb", *_LONG_FINGERS)))
 
 
 _LONG_FINGERS = ("index", "middle", "ring", "pinky")

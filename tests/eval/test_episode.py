@@ -6,9 +6,9 @@ import pytest
 pytest.importorskip("pybullet")
 
 from pipeline.eval import METHODS  # noqa: E402
-from pipeline.sim.episode import Runtime, prepare_episode, run_methods  # noqa: E402
-from pipeline.sim.episode_record import OUTCOMES  # noqa: E402
-from pipeline.sim.tasks import load_tasks  # noqa: E402
+from pipeline.eval.episode import Runtime, prepare_episode, run_methods  # noqa: E402
+from pipeline.eval.record import OUTCOMES  # noqa: E402
+from pipeline.eval.tasks import load_tasks  # noqa: E402
 
 
 def _run(bank, methods, task="mug.handle", scene="single", seed=2):
@@ -36,7 +36,7 @@ def test_episode_is_deterministic_scored_and_order_free(tiny_bank):
 def test_every_execution_starts_from_the_prepared_world(tiny_bank):
     # Restoring a snapshot in the world an earlier grasp ran in kept some of that run's solver state: on
     # this cluttered episode the oracle's grasp left the scene differently after a random point's grasp.
-    from pipeline.sim.episode import after_image, execute
+    from pipeline.eval.episode import after_image, execute
 
     prep = prepare_episode(load_tasks()["mug.handle"], "clutter", 0)
     try:

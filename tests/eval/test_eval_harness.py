@@ -17,7 +17,7 @@ from pipeline.eval import (
     run_plan,
     write_report,
 )
-from pipeline.sim.episode_record import EpisodeRecord
+from pipeline.eval.record import EpisodeRecord
 
 
 def fake_runner_factory():

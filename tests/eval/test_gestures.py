@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from membank.camera import Intrinsics
+from pipeline.eval.user import NO_NOISE, GestureNoise, grasp_gesture, pointing_gesture
 from pipeline.pointing import fit_pointing_ray
 from pipeline.rotation import hand_rotation
-from pipeline.sim.gestures import NO_NOISE, GestureNoise, grasp_gesture, pointing_gesture
 
 hand_model = pytest.importorskip("pipeline.sim.hand_model")
 

@@ -6,8 +6,8 @@ import pytest
 pytest.importorskip("pybullet")
 pytest.importorskip("pipeline.sim.objects")
 
-from pipeline.sim.scenes import SceneConfig, build_scene, rebuild_scene  # noqa: E402
-from pipeline.sim.tasks import load_tasks  # noqa: E402
+from pipeline.eval.scenes import SceneConfig, build_scene, rebuild_scene  # noqa: E402
+from pipeline.eval.tasks import load_tasks  # noqa: E402
 
 NO_ROBOT = SceneConfig(with_robot=False)
 

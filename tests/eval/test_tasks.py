@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from pipeline.sim.tasks import TASKS_CSV, Task, intended_rotation, load_tasks
+from pipeline.eval.tasks import TASKS_CSV, Task, intended_rotation, load_tasks
 
 
 def test_table_loads_and_matches_the_world():

@@ -88,7 +88,7 @@ def test_a_built_wheel_carries_the_tables(tmp_path):
     zipfile.ZipFile(wheel).extractall(site)  # a pure-Python wheel installs by unpacking
     code = ("import membank.ingest.hoi4d.definitions as d; print(d.__file__); "
             "print(len(d.categories()), d.category('C8').left_hand_index); "
-            "import pipeline.sim.catalog as c, pipeline.sim.tasks as t; print(c.__file__); "
+            "import pipeline.sim.catalog as c, pipeline.eval.tasks as t; print(c.__file__); "
             "print(len(c.categories()), len(t.load_tasks()))")
     run = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=60,
                          env={"PYTHONPATH": str(site), "PATH": "/usr/bin:/bin"})

@@ -35,11 +35,11 @@ def bank(tmp_path_factory, invoke):
 @pytest.fixture(scope="module")
 def capture(tmp_path_factory):
     """A rendered cluttered scene (no hands in it), its intended part, and the two gestures as keypoint files."""
+    from pipeline.eval.scenes import SceneConfig, build_scene
+    from pipeline.eval.tasks import intended_rotation, load_tasks
+    from pipeline.eval.user import GRASP_SHOW_OFFSET, GestureNoise, grasp_gesture, pointing_gesture
     from pipeline.hands import write_keypoints_file
-    from pipeline.sim.gestures import GRASP_SHOW_OFFSET, GestureNoise, grasp_gesture, pointing_gesture
     from pipeline.sim.hand_model import HandModel
-    from pipeline.sim.scenes import SceneConfig, build_scene
-    from pipeline.sim.tasks import intended_rotation, load_tasks
 
     d = tmp_path_factory.mktemp("grasp_capture")
     task = load_tasks()[TASK]

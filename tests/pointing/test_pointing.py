@@ -160,7 +160,7 @@ def test_crop_with_padding():
 def test_parametric_hand_with_outliers(scene_obs, pixel):
     """The synthetic world's pointing hand (pipeline.sim), 1 of its 5 finger keypoints an outlier."""
     pytest.importorskip("pipeline.sim.hand_model")
-    from pipeline.sim.gestures import GestureNoise, pointing_gesture
+    from pipeline.eval.user import GestureNoise, pointing_gesture
     from pipeline.sim.hand_model import HandModel
 
     target = true_hit(SCENE, np.zeros(3), INTRINSICS.deproject(np.array(pixel, float), 1.0))

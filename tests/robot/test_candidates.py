@@ -131,8 +131,8 @@ def test_graspnet_output_slot(tmp_path):
 def test_candidates_lift_synthetic_world_objects(category):
     import pybullet as p
 
-    from pipeline.sim.scenes import CAMERA_INTRINSICS, SceneConfig, build_scene
-    from pipeline.sim.tasks import load_tasks
+    from pipeline.eval.scenes import CAMERA_INTRINSICS, SceneConfig, build_scene
+    from pipeline.eval.tasks import load_tasks
 
     task = next(t for t in load_tasks().values() if t.category == category)
     small = SceneConfig(intrinsics=CAMERA_INTRINSICS.resize(320, 240), min_visible_part_pixels=20)

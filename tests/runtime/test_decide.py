@@ -20,8 +20,8 @@ def bank(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def episode():
-    from pipeline.sim.episode import prepare_episode
-    from pipeline.sim.tasks import load_tasks
+    from pipeline.eval.episode import prepare_episode
+    from pipeline.eval.tasks import load_tasks
 
     ep = prepare_episode(load_tasks()["hammer.handle"], "single", 0)
     yield ep
