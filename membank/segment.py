@@ -10,14 +10,16 @@ import cv2
 import numpy as np
 
 
-def mask_in_front_of_plane(depth: np.ndarray, seed: np.ndarray | None = None) -> np.ndarray | None:
+def mask_in_front_of_plane(depth: np.ndarray, seed: np.ndarray | None = None,
+                           allowed: np.ndarray | None = None) -> np.ndarray | None:
     """``(H, W)`` bool: the connected part (:func:`pick_component`) of the pixels more than 1 cm in front of
     the plane fitted to the image's border ring, or None where depth cannot say.
 
     ``depth`` ``(H, W)`` float metres (0 = no reading) of an object-centred view: the ring (1/12 of the
     shorter side) should see mostly the supporting surface. The plane is fitted by RANSAC on inverse depth,
-    which is affine in pixels for a plane, so no intrinsics are needed. None when under 30 % of the pixels
-    have depth or the ring has under 20 readings.
+    which is affine in pixels for a plane, so no intrinsics are needed. ``allowed`` ``(H, W)`` bool, if given:
+    the only pixels that may be the object (the plane is fitted to every reading). None when under 30 % of the
+    pixels have depth, the ring has under 20 readings, or nothing is in front.
     """
     h, w = depth.shape
     valid = np.isfinite(depth) & (depth > 0)
@@ -48,7 +50,7 @@ def mask_in_front_of_plane(depth: np.ndarray, seed: np.ndarray | None = None) ->
     vv, uu = np.mgrid[0:h, 0:w]
     plane_depth = 1.0 / np.maximum(best[0] * uu + best[1] * vv + best[2], 1e-9)
     front = valid & (depth < plane_depth - 0.01)
-    return pick_component(front, seed)
+    return pick_component(front if allowed is None else front & allowed, seed)
 
 
 def pick_component(mask: np.ndarray, seed: np.ndarray | None = None) -> np.ndarray | None:

@@ -23,7 +23,8 @@ Mining follows the HOI4D route (:mod:`membank.ingest.contact`), on two frames in
    inside the keypoints' box padded as HOI4D's palette masks are (:func:`contact.hand_mask_of`).
 3. **Object mask** at the object-alone frame: ``object_mask.png``, else the runtime's segmentation
    (:func:`membank.segment.mask_in_front_of_plane`: in front of the plane fitted to the border of a window
-   ``object_extent`` wide at the grasp, the connected part under the thumb and index tips).
+   ``object_extent`` wide at the grasp, within half that in depth of the hand, the connected part at the
+   pixel the hand hid nearest its thumb and index tips at the hand's depth).
 4. **Joints**: ``keypoints_3d`` as given, else the 2-D joints lifted with the grasp depth
    (:func:`membank.ingest.lifting.lift_keypoints`, bounded by the object mask); gesture =
    :func:`membank.hand.canonicalize`.
@@ -249,20 +250,32 @@ def hand_mask(capture: Capture, kps2d: np.ndarray, options: CaptureOptions) -> n
     return contact.hand_mask_of(nearer.view(np.uint8), 1, kps2d, options.mining.hand_box_pad)
 
 
-def object_mask(capture: Capture, kps2d: np.ndarray, options: CaptureOptions) -> np.ndarray:
-    """``(H, W)`` bool: the object at the object-alone frame (step 3 of the module docstring)."""
+def object_mask(capture: Capture, kps2d: np.ndarray, hand_px: np.ndarray, options: CaptureOptions) -> np.ndarray:
+    """``(H, W)`` bool: the object at the object-alone frame (step 3 of the module docstring); ``hand_px`` is
+    :func:`hand_mask`, whose depth at the joints scales the window and picks the seed."""
     if capture.object_mask is not None:
         return capture.object_mask
     depth, K = capture.object_depth, capture.intrinsics
     seed = kps2d[[hand.THUMB_TIP, hand.INDEX_TIP]].mean(axis=0)
+    # the hand's depth where its joints are (the mask also holds the forearm, nearer the camera)
+    px = np.clip(np.rint(kps2d).astype(int), 0, [K.width - 1, K.height - 1])
+    at = capture.grasp_depth[px[:, 1], px[:, 0]]
+    at = at[hand_px[px[:, 1], px[:, 0]] & (at > 0)]
+    z = float(np.median(at)) if at.size else float(np.median(depth[valid_depth_mask(depth)]))
+    # The seed: of what the hand hid, the pixel nearest the fingertips at the hand's depth (the held object;
+    # the pixel between the fingertips of a hook shows the wall behind it).
+    behind = hand_px & valid_depth_mask(depth) & (np.abs(depth - z) < options.object_extent / 8)
+    if behind.any():
+        vs, us = np.nonzero(behind)
+        i = int(np.argmin((us - seed[0]) ** 2 + (vs - seed[1]) ** 2))
+        seed = np.array([us[i], vs[i]], float)
     u, v = np.clip(np.rint(seed).astype(int), 0, [K.width - 1, K.height - 1])
-    r = max(3, int(round(0.01 * K.width)))
-    around = depth[max(v - r, 0) : v + r + 1, max(u - r, 0) : u + r + 1]
-    z = float(np.median(around[around > 0])) if (around > 0).any() else float(np.median(depth[depth > 0]))
     half = int(round(options.object_extent * K.fx / z / 2))
     x0, y0 = max(u - half, 0), max(v - half, 0)
     x1, y1 = min(u + half + 1, K.width), min(v + half + 1, K.height)
-    window = mask_in_front_of_plane(depth[y0:y1, x0:x1].astype(np.float64), seed - [x0, y0])
+    crop = depth[y0:y1, x0:x1].astype(np.float64)
+    # A wall beyond the table's edge is "in front of" the table's plane; no object reaches that far back.
+    window = mask_in_front_of_plane(crop, seed - [x0, y0], np.abs(crop - z) < options.object_extent / 2)
     if window is None:
         raise ValueError(f"cannot segment the object in the object depth around ({u}, {v}) (too few readings); "
                          f"give {OBJECT_MASK}")
@@ -283,7 +296,7 @@ def mine_capture(spec: CaptureSpec, options: CaptureOptions) -> dict:
             raise StageError("hand", f"{folder}: no hand found: nothing in {GRASP_COLOR}'s depth is nearer than the "
                                      "object-alone frame's around the keypoints (same still camera for both?)")
     with stage("object"):
-        obj = object_mask(cap, kps2d, options)
+        obj = object_mask(cap, kps2d, hand_px, options)
     with stage("lift"):
         if given_3d is None:
             joints = lift_keypoints(kps2d, cap.grasp_depth, hand_px, K, opt.lift, side, obj & ~hand_px)

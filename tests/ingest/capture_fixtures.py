@@ -5,10 +5,17 @@ grasp it; the object does not move before the pickup. Its contact frame is the c
 its latest earlier frame with no hand in view (the object where it is) is the object-alone frame, so a capture and the
 clip's HOI4D-layout route see the same scene. The clip's truth sidecar (grasped part, true contacts, part
 labels of the object at rest) scores what the capture ingest mines.
+
+Also a script, for the figure in docs/captures.md (render, then ingest with the real verb, then score)::
+
+    .venv/bin/python tests/ingest/capture_fixtures.py render WORK --captures 24 --size 640x480 --seed 0
+    .venv/bin/membank ingest captures WORK/captures --out WORK/bank --hands keypoints-file
+    .venv/bin/python tests/ingest/capture_fixtures.py score WORK
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 from pathlib import Path
 
@@ -17,6 +24,7 @@ import numpy as np
 
 from membank.camera import depth_to_millimetres
 from membank.ingest import captures
+from membank.ingest.contact import frame_points
 from pipeline.sim.clips import RenderedClip, plan_clips, render_clip
 
 
@@ -80,17 +88,6 @@ def write_capture(folder: Path, clip: RenderedClip, keypoints: str | None = "2d"
     return folder
 
 
-def on_grasped_part(points: np.ndarray, clip: RenderedClip) -> np.ndarray:
-    """``(k,)`` bool: each full-frame point ``(k, 2)`` within 1 px of the grasped part in the clip's part labels
-    (the object at rest, no hand)."""
-    labels = clip.part_labels
-    want = clip.truth["parts"][clip.truth["grasped_part"]]
-    out = []
-    for u, v in np.rint(points).astype(int):
-        out.append(bool((labels[max(v - 1, 0) : v + 2, max(u - 1, 0) : u + 2] == want).any()))
-    return np.array(out, bool)
-
-
 def untouched_frame(clip: RenderedClip, clearance: float = 0.05) -> int:
     """The first frame whose hand is posed in view with every true joint more than ``clearance`` metres from
     the object at rest (a capture of a hand that does not touch the object)."""
@@ -103,3 +100,73 @@ def untouched_frame(clip: RenderedClip, clearance: float = 0.05) -> int:
         if np.linalg.norm(surface[:, None] - joints[None], axis=-1).min() > clearance:
             return t
     raise ValueError(f"{clip.spec.clip}: the hand is never in view clear of the object")
+
+
+TRUTH_DIR = "_truth"  # WORK/_truth/<capture>.json + .npz beside WORK/captures/, outside every capture
+
+
+def render_set(work: Path, n: int, seed: int, size: tuple[int, int]) -> None:
+    """``n`` captures under ``work/captures/`` (2-D keypoints files, no masks) and their truth sidecars."""
+    for i, clip in enumerate(render_clips(n, seed, size)):
+        name = f"{i:03d}-{clip.truth['category']}-{clip.truth['grasped_part']}"
+        write_capture(work / "captures" / name, clip)
+        (work / TRUTH_DIR).mkdir(parents=True, exist_ok=True)
+        keep = ("category", "grasped_part", "parts", "contact_points_2d")
+        (work / TRUTH_DIR / f"{name}.json").write_text(json.dumps({k: clip.truth[k] for k in keep}))
+        np.savez_compressed(work / TRUTH_DIR / f"{name}.npz", part_labels=clip.part_labels)
+
+
+def score_set(work: Path) -> None:
+    """Print, over the bank's capture triplets, the share of contact points on the grasped part and the median
+    distance (full-frame px) from each to the nearest true contact."""
+    from membank.bank import Bank
+
+    names = sorted(p.stem for p in (work / TRUTH_DIR).glob("*.json"))
+    table = Bank.open(work / "bank").read_triplets(["clip", "crop_box", "image_width", "contact_points"])
+    rows = {r["clip"]: r for r in table.to_pylist()}
+    on, errors = [], []
+    for name in names:
+        if name not in rows:
+            print(f"{name}: no triplet")
+            continue
+        truth = json.loads((work / TRUTH_DIR / f"{name}.json").read_text())
+        labels = np.load(work / TRUTH_DIR / f"{name}.npz")["part_labels"]
+        points = frame_points(rows[name])
+        on += _on_part(points, labels, truth["parts"][truth["grasped_part"]]).tolist()
+        true = np.asarray(truth["contact_points_2d"], float)
+        errors += np.linalg.norm(points[:, None] - true[None], axis=-1).min(axis=1).tolist()
+    print(f"{len(rows)} triplets from {len(names)} captures; contact points on the grasped part {sum(on)}/{len(on)} "
+          f"({sum(on) / max(len(on), 1):.1%}); median error {np.median(errors):.1f} px, p90 "
+          f"{np.percentile(errors, 90):.1f} px")
+
+
+def on_grasped_part(points: np.ndarray, clip: RenderedClip) -> np.ndarray:
+    """``(k,)`` bool: each full-frame point ``(k, 2)`` within 1 px of the grasped part in the clip's part labels
+    (the object at rest, no hand)."""
+    return _on_part(points, clip.part_labels, clip.truth["parts"][clip.truth["grasped_part"]])
+
+
+def _on_part(points: np.ndarray, labels: np.ndarray, want: int) -> np.ndarray:
+    out = []
+    for u, v in np.rint(points).astype(int):
+        out.append(bool((labels[max(v - 1, 0) : v + 2, max(u - 1, 0) : u + 2] == want).any()))
+    return np.array(out, bool)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description="Rendered captures for `membank ingest captures`, and their score.")
+    ap.add_argument("action", choices=("render", "score"))
+    ap.add_argument("work", type=Path)
+    ap.add_argument("--captures", type=int, default=24)
+    ap.add_argument("--size", default="640x480")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    if args.action == "render":
+        width, height = (int(v) for v in args.size.split("x"))
+        render_set(args.work, args.captures, args.seed, (width, height))
+    else:
+        score_set(args.work)
+
+
+if __name__ == "__main__":
+    main()
