@@ -11,6 +11,7 @@ Also a script, for the figure in docs/captures.md (render, then ingest with the 
     .venv/bin/python tests/ingest/capture_fixtures.py render WORK --captures 24 --size 640x480 --seed 0
     .venv/bin/membank ingest captures WORK/captures --out WORK/bank --hands keypoints-file
     .venv/bin/python tests/ingest/capture_fixtures.py score WORK
+    .venv/bin/python tests/ingest/capture_fixtures.py sheet WORK --name NAME --out docs/capture_example.png
 """
 
 from __future__ import annotations
@@ -140,6 +141,28 @@ def score_set(work: Path) -> None:
           f"{np.percentile(errors, 90):.1f} px")
 
 
+def sheet(work: Path, name: str, out: Path, height: int = 240) -> None:
+    """A picture of one capture end to end: object.png, grasp.png with the 2-D skeleton, the stored crop with
+    the mined contact points (white)."""
+    from membank import hand, schema
+    from membank.bank import Bank
+
+    folder = work / "captures" / name
+    row = next(r for r in Bank.open(work / "bank").read_triplets().to_pylist() if r["clip"] == name)
+    grasp = cv2.imread(str(folder / captures.GRASP_COLOR))
+    kps = np.reshape(row["keypoints_2d"], (21, 2))
+    for a, b in hand.BONES:
+        cv2.line(grasp, tuple(int(round(x)) for x in kps[a]), tuple(int(round(x)) for x in kps[b]), (0, 200, 0), 2)
+    crop = cv2.cvtColor(schema.decode_image(row["image"]), cv2.COLOR_RGB2BGR)
+    for u, v in np.reshape(row["contact_points"], (-1, 2)):
+        cv2.circle(crop, (int(round(u)), int(round(v))), 5, (255, 255, 255), -1)
+        cv2.circle(crop, (int(round(u)), int(round(v))), 5, (0, 0, 0), 1)
+    panels = [cv2.imread(str(folder / captures.OBJECT_COLOR)), grasp, crop]
+    panels = [cv2.resize(p, (round(p.shape[1] * height / p.shape[0]), height), interpolation=cv2.INTER_AREA)
+              for p in panels]
+    cv2.imwrite(str(out), np.hstack(panels))
+
+
 def on_grasped_part(points: np.ndarray, clip: RenderedClip) -> np.ndarray:
     """``(k,)`` bool: each full-frame point ``(k, 2)`` within 1 px of the grasped part in the clip's part labels
     (the object at rest, no hand)."""
@@ -155,8 +178,10 @@ def _on_part(points: np.ndarray, labels: np.ndarray, want: int) -> np.ndarray:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description="Rendered captures for `membank ingest captures`, and their score.")
-    ap.add_argument("action", choices=("render", "score"))
+    ap.add_argument("action", choices=("render", "score", "sheet"))
     ap.add_argument("work", type=Path)
+    ap.add_argument("--name", help="sheet: the capture to draw")
+    ap.add_argument("--out", type=Path, default=Path("docs/capture_example.png"), help="sheet: the picture")
     ap.add_argument("--captures", type=int, default=24)
     ap.add_argument("--size", default="640x480")
     ap.add_argument("--seed", type=int, default=0)
@@ -164,8 +189,10 @@ def main() -> None:
     if args.action == "render":
         width, height = (int(v) for v in args.size.split("x"))
         render_set(args.work, args.captures, args.seed, (width, height))
-    else:
+    elif args.action == "score":
         score_set(args.work)
+    else:
+        sheet(args.work, args.name, args.out)
 
 
 if __name__ == "__main__":
