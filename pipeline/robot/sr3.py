@@ -65,15 +65,17 @@ def joint_frames(q: np.ndarray) -> np.ndarray:
     q = np.asarray(q, dtype=np.float64)
     rots = _axis_rotations(JOINT_AXES, q)
     lead = q.shape[:-1]
-    T = np.broadcast_to(np.eye(4), (*lead, 4, 4)).copy()
-    out = np.empty((*lead, 7, 4, 4))
+    out = np.zeros((*lead, 7, 4, 4))
+    out[..., 3, 3] = 1.0
+    R = np.broadcast_to(np.eye(3), (*lead, 3, 3))
+    p = np.zeros((*lead, 3))
+    # Composing rotation and translation separately: the 4x4 products of tiny arrays cost more than this.
     for i in range(6):
-        step = np.broadcast_to(np.eye(4), (*lead, 4, 4)).copy()
-        step[..., :3, :3] = rots[..., i, :, :]
-        step[..., :3, 3] = JOINT_ORIGINS[i]
-        T = T @ step
-        out[..., i, :, :] = T
-    out[..., 6, :, :] = T
+        p = p + R @ JOINT_ORIGINS[i]
+        R = R @ rots[..., i, :, :]
+        out[..., i, :3, :3] = R
+        out[..., i, :3, 3] = p
+    out[..., 6, :, :] = out[..., 5, :, :]
     return out
 
 
@@ -98,12 +100,27 @@ def within_limits(q: np.ndarray, tol: float = 1e-9) -> np.ndarray:
     return np.all((q >= JOINT_LOWER - tol) & (q <= JOINT_UPPER + tol), axis=-1)
 
 
+def _rotvec(R: np.ndarray) -> np.ndarray:
+    """``(..., 3)`` rotation vectors of rotations ``R`` (..., 3, 3): the closed-form log map, with scipy's
+    robust conversion only near 180° where the closed form loses precision."""
+    cos = np.clip((np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0)
+    angle = np.arccos(cos)
+    skew = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], axis=-1)
+    sin = np.sin(angle)
+    # angle / (2 sin angle) → 1/2 + angle²/12 as angle → 0.
+    scale = np.where(sin > 1e-6, angle / (2.0 * np.maximum(sin, 1e-12)), 0.5 + angle * angle / 12.0)
+    out = skew * scale[..., None]
+    near_pi = angle > np.pi - 1e-3
+    if near_pi.any():
+        out[near_pi] = Rotation.from_matrix(R[near_pi]).as_rotvec()
+    return out
+
+
 def _pose_error(T_target: np.ndarray, T: np.ndarray) -> np.ndarray:
     """``(..., 6)`` (position error, rotation-vector error) of ``T`` relative to ``T_target``, base frame."""
     dp = T_target[..., :3, 3] - T[..., :3, 3]
     R_err = T_target[..., :3, :3] @ np.swapaxes(T[..., :3, :3], -1, -2)
-    dw = Rotation.from_matrix(R_err.reshape(-1, 3, 3)).as_rotvec().reshape(*R_err.shape[:-2], 3)
-    return np.concatenate([dp, dw], axis=-1)
+    return np.concatenate([dp, _rotvec(R_err)], axis=-1)
 
 
 def inverse_kinematics(
@@ -234,7 +251,12 @@ def line_waypoints(q0: np.ndarray, T_base_tcp: np.ndarray, T_flange_tcp: np.ndar
         T = np.eye(4)
         T[:3, :3] = slerp([s]).as_matrix()[0]
         T[:3, 3] = T0[:3, 3] + s * (T1[:3, 3] - T0[:3, 3])
-        q = inverse_kinematics(flange_pose_for_tcp(T, T_flange_tcp), path[-1], restarts=0)
+        T_flange = flange_pose_for_tcp(T, T_flange_tcp)
+        # Seeded one linearised step ahead of the previous waypoint, the solver converges in one or two
+        # iterations instead of crawling the 5 mm from the previous one.
+        q_prev = path[-1][None]
+        ahead = _dls_step(jacobian(q_prev), _pose_error(T_flange, forward_kinematics(q_prev)), 1e-6)[0]
+        q = inverse_kinematics(T_flange, path[-1] + ahead, restarts=0)
         if q is None or np.max(np.abs(q - path[-1])) > LINE_MAX_JUMP:
             raise UnreachableError(
                 f"straight line to TCP {np.round(T1[:3, 3], 3).tolist()} leaves the SR3's reach or joint limits "
