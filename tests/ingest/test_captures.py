@@ -151,10 +151,15 @@ def test_capture_template_documents_the_layout_and_fails_as_a_capture(tmp_path):
     assert failure["stage"] == "open" and "object.png" in failure["error"] and "not found" in failure["error"]
 
 
-def test_the_runtime_registers_its_hand_detector():
+def test_the_runtime_registers_its_hand_detector(clips, tmp_path):
     assert "mediapipe" in hand_backends.hand_backend_names()
     with pytest.raises(ValueError, match="installed: .*mediapipe"):
         hand_backends.load_hand_backend("nosuch")
+    pytest.importorskip("mediapipe")
+    cap = captures.read_capture(write_capture(tmp_path / "c", clips[0], keypoints=None))
+    found = hand_backends.load_hand_backend("mediapipe").detect(cap.grasp_rgb, cap.grasp_depth, cap.intrinsics)
+    # the parametric hand is no photograph: MediaPipe may see none; whatever it sees comes in membank's terms
+    assert all(isinstance(h, hand_backends.DetectedHand) and h.keypoints_2d.shape == (21, 2) for h in found)
 
 
 def test_view_logs_a_capture_triplet(clips, tmp_path):
