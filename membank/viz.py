@@ -133,8 +133,8 @@ def metadata_markdown(row: dict) -> str:
         ("triplet_id", row["triplet_id"]),
         ("source", row.get("source")),
         ("clip", row.get("clip")),
-        ("category", f"{row.get('category')} ({row.get('category_id')})"),
-        ("task", f"{row.get('task')} ({row.get('task_id')})"),
+        ("category", _with_id(row.get("category"), row.get("category_id"))),
+        ("task", _with_id(row.get("task"), row.get("task_id"))),
         ("event", row.get("event")),
         ("part", row.get("part")),
         ("hand", row.get("hand_side")),
@@ -149,6 +149,11 @@ def metadata_markdown(row: dict) -> str:
         fields.append(("gesture similarity", f"{row['similarity']:.4f}"))
     lines = ["| field | value |", "|---|---|", *(f"| {k} | {'' if v is None else v} |" for k, v in fields)]
     return "\n".join(lines)
+
+
+def _with_id(name: str | None, ident: str | None) -> str:
+    """'Mug (C2)'; the name alone where there is no id (a capture's category)."""
+    return f"{name} ({ident})" if ident else f"{name or ''}"
 
 
 def log_triplet(rec: rr.RecordingStream, row: dict, prefix: str = "", frame: np.ndarray | None = None) -> None:
