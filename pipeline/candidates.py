@@ -124,19 +124,26 @@ def build_scene_cloud(
     pts = np.asarray(points_cam, dtype=np.float64).reshape(-1, 3)
     flags = np.ones(len(pts), bool) if target_mask is None else np.asarray(target_mask, bool).reshape(-1)
     keep = np.all(np.isfinite(pts), axis=1) & (pts[:, 2] > cfg.min_range) & (pts[:, 2] < cfg.max_range)
-    expected_up = None
+    expected_up, T = None, None
     if T_base_cam is not None:
         T = np.asarray(T_base_cam, dtype=np.float64)
-        base = pts @ T[:3, :3].T + T[:3, 3]
-        keep &= np.all((base >= cfg.workspace_lower) & (base <= cfg.workspace_upper), axis=1)
-        keep &= np.hypot(base[:, 0], base[:, 1]) > cfg.robot_base_radius
         expected_up = T[:3, :3].T @ np.array([0.0, 0.0, 1.0])
-    if target_mask is not None and (keep & flags).any():
+
+    def in_workspace(idx: np.ndarray) -> np.ndarray:
+        if T is None:
+            return idx
+        base = pts[idx] @ T[:3, :3].T + T[:3, 3]
+        ok = np.all((base >= cfg.workspace_lower) & (base <= cfg.workspace_upper), axis=1)
+        return idx[ok & (np.hypot(base[:, 0], base[:, 1]) > cfg.robot_base_radius)]
+
+    on_target = in_workspace(np.flatnonzero(keep & flags)) if target_mask is not None else []
+    if len(on_target):
         # Only what the hand can meet around the target matters (and a patch of table for the plane fit).
-        lo, hi = pts[keep & flags].min(axis=0), pts[keep & flags].max(axis=0)
+        lo, hi = pts[on_target].min(axis=0), pts[on_target].max(axis=0)
         reach = cfg.gripper.max_width + cfg.gripper.finger_length + cfg.gripper.palm_thickness + cfg.approach_clearance
         keep &= np.all((pts >= lo - reach) & (pts <= hi + reach), axis=1)
-    pts, flags = pts[keep], flags[keep]
+    kept = in_workspace(np.flatnonzero(keep))
+    pts, flags = pts[kept], flags[kept]
     if len(pts) < 3:
         raise ValueError("no depth points left in the workspace to sample grasps from")
     pts, flags = _voxel_downsample(pts, flags, cfg.voxel_size)
@@ -159,7 +166,6 @@ def build_scene_cloud(
         if big and aligned:
             up, offset = n, d
             table = pts @ n + d < cfg.table_distance
-    T = None if T_base_cam is None else np.asarray(T_base_cam, dtype=np.float64)
     return SceneCloud(pts, normals, table, flags & ~table, up / np.linalg.norm(up), offset, T)
 
 
@@ -290,13 +296,13 @@ def _evaluate_seed(
     xs, ys, zs, good, frame_of = [], [], [], [], []
     for k, a in enumerate(approaches):
         along = P_all @ a
-        radial = np.linalg.norm(P_all - along[:, None] * a, axis=1)
-        near = (along >= d_lo - back) & (along <= d_hi) & (radial <= across)
-        if near.sum() < cfg.min_points:
+        span = np.flatnonzero((along >= d_lo - back) & (along <= d_hi))
+        near = span[np.linalg.norm(P_all[span] - along[span, None] * a, axis=1) <= across]
+        if len(near) < cfg.min_points:
             continue
         P, N = P_all[near], N_all[near]
         R = rotations[k]
-        xs.append(np.repeat(P @ a, A))
+        xs.append(np.repeat(along[near], A))
         ys.append((P @ R[:, :, 1].T).ravel())
         zs.append((P @ R[:, :, 2].T).ravel())
         good.append((cos_friction < np.abs(N @ R[:, :, 1].T)).ravel())
