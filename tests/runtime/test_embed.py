@@ -91,3 +91,23 @@ def test_cli(tmp_path, rows):
     assert clash.exit_code == 2 and "holds 'offline' embeddings" in clash.output
     not_a_bank = runner.invoke(app, ["embed", str(tmp_path / "nope")])
     assert not_a_bank.exit_code == 2 and "not a bank" in not_a_bank.output
+
+
+def test_a_memory_from_a_bank_reads_the_bank_once(tmp_path, rows, monkeypatch):
+    bank = _bank(tmp_path / "bank", rows)
+    embed_bank(bank.root, "offline", progress=False)
+    memory = Memory.from_bank(Bank.open(bank.root), where="category = 'mug'")
+    ranker = ImageRanker(OfflineBackend(), memory)
+    ranker.rank(memory.ids[:1], schema.decode_image(rows[0]["image"]))  # the first use reads the embeddings
+
+    def no_disk(*args, **kwargs):
+        raise AssertionError("a decision read the bank")
+
+    monkeypatch.setattr(Bank, "connect", no_disk)
+    ids, _ = ranker.rank(memory.ids, schema.decode_image(rows[0]["image"]))
+    entries = memory.entries(list(ids))
+    by_id = {r["triplet_id"]: r for r in rows}
+    assert {e.triplet_id for e in entries} == set(memory.ids) and {by_id[i]["category"] for i in ids} == {"mug"}
+    for e in entries:
+        np.testing.assert_array_equal(e.image, schema.decode_image(by_id[e.triplet_id]["image"]))
+        np.testing.assert_array_equal(e.mask, schema.decode_mask(by_id[e.triplet_id]["object_mask"]))
