@@ -1,3 +1,5 @@
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -72,6 +74,30 @@ def test_gaussian_attention_pulls_candidates_to_the_contact_point(scene):
     assert grasps
     assert np.linalg.norm(to_base(grasps[0].t) - [0.45, 0.08, 0.06]) < 0.04
     assert grasps[0].extras["terms"]["attention"] > 0.1
+
+
+@pytest.mark.parametrize("rejected", [(), (1, 3)])
+def test_the_reach_screen_keeps_the_best_reachable_and_screens_the_rest_only_when_needed(scene, monkeypatch,
+                                                                                          rejected):
+    import pipeline.candidates as candidates
+
+    body = scene.box([0.45, 0.0, 0.03], [0.02, 0.10, 0.03])
+    scene.settle(30)
+    obs, mask = observe(scene, body)
+    pool = generate_candidates(obs, replace(FAST, check_reach=False, max_candidates=10), object_mask=mask)
+    assert len(pool) == 10
+    out_of_reach = {tuple(pool[i].t) for i in rejected}
+    screened = []
+
+    def reachable(t, R, depth, T_base_cam, back):
+        screened.append(len(t))
+        return np.array([tuple(ti) not in out_of_reach for ti in t])
+
+    monkeypatch.setattr(candidates, "_reachable", reachable)
+    got = generate_candidates(obs, replace(FAST, max_candidates=5, reach_pool=2), object_mask=mask)
+    want = [g for g in pool if tuple(g.t) not in out_of_reach][:5]
+    assert [tuple(g.t) for g in got] == [tuple(g.t) for g in want]
+    assert screened == ([5, 5] if rejected else [5])
 
 
 def test_an_empty_table_gives_no_candidates(scene):
