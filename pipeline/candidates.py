@@ -292,7 +292,9 @@ def _evaluate_seed(
     K, A = rotations.shape[:2]
 
     # Per approach: the neighbours the hand can meet (within its cross-section, from its start pose to the
-    # fingertips) in grasp coordinates x (approach), y (closing), z (height), one column per angle.
+    # fingertips) as (frame, neighbour) pairs in grasp coordinates x (approach), y (closing), z (height);
+    # only pairs within the height of a finger or the palm, as every check below asks that.
+    z_max = max(fh, g.palm_depth / 2)
     xs, ys, zs, good, frame_of = [], [], [], [], []
     for k, a in enumerate(approaches):
         along = P_all @ a
@@ -302,11 +304,13 @@ def _evaluate_seed(
             continue
         P, N = P_all[near], N_all[near]
         R = rotations[k]
-        xs.append(np.repeat(along[near], A))
-        ys.append((P @ R[:, :, 1].T).ravel())
-        zs.append((P @ R[:, :, 2].T).ravel())
-        good.append((cos_friction < np.abs(N @ R[:, :, 1].T)).ravel())
-        frame_of.append(np.tile(k * A + np.arange(A), len(P)))
+        z_k = P @ R[:, :, 2].T  # (n, A)
+        i, angle = np.nonzero(np.abs(z_k) <= z_max)
+        xs.append(along[near][i])
+        ys.append((P @ R[:, :, 1].T)[i, angle])
+        zs.append(z_k[i, angle])
+        good.append(cos_friction < np.abs((N @ R[:, :, 1].T)[i, angle]))
+        frame_of.append(k * A + angle)
     if not xs:
         return None
     x, y, z = np.concatenate(xs), np.concatenate(ys), np.concatenate(zs)
