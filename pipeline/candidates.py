@@ -457,9 +457,8 @@ def _nms_indices(t: np.ndarray, R: np.ndarray, score: np.ndarray, distance: floa
         if not alive[i]:
             continue
         kept.append(i)
-        close = np.linalg.norm(t[i + 1 :] - t[i], axis=1) < distance
-        close &= orientation_distance(R[i], R[i + 1 :]) < np.radians(angle_deg)
-        alive[i + 1 :] &= ~close
+        near = i + 1 + np.flatnonzero(alive[i + 1 :] & (np.linalg.norm(t[i + 1 :] - t[i], axis=1) < distance))
+        alive[near[orientation_distance(R[i], R[near]) < np.radians(angle_deg)]] = False
     return order[np.asarray(kept, dtype=int)]
 
 
