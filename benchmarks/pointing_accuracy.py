@@ -44,11 +44,12 @@ def _hands(kind: str, rng: np.random.Generator):
             wrist = target + user * (0.3 + 0.18)
             kp = pointing_hand(wrist, target - wrist)
         else:
-            from pipeline.eval.user import GestureNoise, pointing_gesture
+            from pipeline.eval.user import EXACT, Person, pointing_gesture
             from pipeline.sim.hand_model import HandModel
 
-            kp = pointing_gesture(HandModel(), target, np.eye(4), INTRINSICS, rng, GestureNoise(0.0, 0.0, 0.0),
-                                  user_direction=(0.45, -0.35, -0.6), distance=0.3).keypoints_3d
+            user = np.array([0.45, -0.35, -0.6]) / np.linalg.norm([0.45, -0.35, -0.6])
+            person = Person(HandModel(), "right", target + 0.6 * user, target + 0.6 * user, (1.0, 1.0, 1.0, 1.0))
+            kp = pointing_gesture(person, target, rng, EXACT)
         origin, d, _ = fit_pointing_ray(kp)
         yield kp, true_hit(SCENE, origin, d)
 

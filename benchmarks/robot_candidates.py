@@ -51,8 +51,8 @@ def baseline_grasp(obs, mask):
 
 def run_scene(task, seed: int, top_k: int, kind: str = "single") -> dict:
     from pipeline.candidates import generate_candidates
-    from pipeline.robot.execute import execute_grasp
     from pipeline.eval.scenes import build_scene, rebuild_scene
+    from pipeline.robot.execute import execute_grasp
 
     scene = build_scene(task, kind, np.random.default_rng(seed))
     try:

@@ -143,9 +143,9 @@ class Scene:
             p.disconnect(self.client)
 
 
-def _footprint(model, x: float, y: float, yaw: float, gap: float = 0.0) -> np.ndarray:
-    """``(4, 2)`` corners of the object's x–y bounding box (grown by ``gap``) at a table pose."""
-    lo, hi = model.bounds()
+def _footprint(bounds: tuple[np.ndarray, np.ndarray], x: float, y: float, yaw: float, gap: float = 0.0) -> np.ndarray:
+    """``(4, 2)`` corners of an object's x–y bounding box (``model.bounds()``, grown by ``gap``) at a table pose."""
+    lo, hi = bounds
     lo, hi = lo[:2] - gap / 2, hi[:2] + gap / 2
     box = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])
     c, s = np.cos(yaw), np.sin(yaw)
@@ -176,12 +176,13 @@ def _place(models: list, rng: np.random.Generator, tries: int = 100) -> list[tup
     """Table poses ``(x, y, yaw)`` (in ``models``' order) whose footprints do not overlap, every one drawn
     from the same area and placed in a random order; None when they do not fit."""
     order = rng.permutation(len(models))
+    bounds = [m.bounds() for m in models]
     placed: list[np.ndarray] = []
     poses: dict[int, tuple[float, float, float]] = {}
     for i in order:
         for _ in range(tries):
             x, y, yaw = rng.uniform(*LAYOUT_X), rng.uniform(*LAYOUT_Y), rng.uniform(-np.pi, np.pi)
-            quad = _footprint(models[i], x, y, yaw, MIN_GAP)
+            quad = _footprint(bounds[i], x, y, yaw, MIN_GAP)
             if not any(_overlap(quad, q) for q in placed):
                 placed.append(quad)
                 poses[int(i)] = (x, y, yaw)
@@ -280,10 +281,14 @@ def rebuild_scene(scene: Scene, rng: np.random.Generator) -> Scene:
     Raises ``RuntimeError`` when the rebuilt objects do not stand exactly where ``scene``'s do (a
     generator in another state, or a nondeterministic build).
     """
-    world = build_scene(scene.task, scene.kind, rng, scene.config, accept_try=scene.tries)
+    differs = RuntimeError(f"the rebuilt {scene.kind} scene for task {scene.task.name!r} differs from the original")
+    try:
+        world = build_scene(scene.task, scene.kind, rng, scene.config, accept_try=scene.tries)
+    except RuntimeError as exc:  # the generator's try never placed its objects: another generator state
+        raise differs from exc
     if len(world.objects) != len(scene.objects) or not all(
         np.array_equal(a.pose(), b.pose()) for a, b in zip(world.objects, scene.objects, strict=False)
     ):
         world.close()
-        raise RuntimeError(f"the rebuilt {scene.kind} scene for task {scene.task.name!r} differs from the original")
+        raise differs
     return world

@@ -69,6 +69,50 @@ def synth_hoi4d_command(
         raise typer.Exit(1)
 
 
+@synth_app.command("label-parts")
+def label_parts_command(
+    bank: Path = typer.Argument(..., help="A bank ingested from synthetic clips (`membank ingest hoi4d CLIPS`)."),
+    clips: Path = typer.Option(..., "--clips", help="The synthetic set the bank was ingested from (its _truth/)."),
+) -> None:
+    """Label each triplet mined from a synthetic clip with the part the clip's hand truly grasped.
+
+    HOI4D names parts by palette label, and one label may cover two parts (a mug's body and handle); the
+    evaluation's stage funnel needs the parts themselves. Writes curation 'relabel' rows of the field
+    `part` (undo with `membank curate`); the runtime's decisions never read the field. Triplets of clips
+    without a sidecar are left as they are.
+    """
+    from collections import defaultdict
+
+    from membank.bank import Bank
+    from membank.curate import relabel
+    from pipeline.sim.clips import read_truth
+
+    try:
+        b = Bank.open(bank)
+    except (FileNotFoundError, ValueError) as exc:
+        raise typer.BadParameter(str(exc), param_hint="BANK") from None
+    con = b.connect()
+    try:
+        rows = con.execute("SELECT triplet_id, clip, part FROM bank").fetchall()
+    finally:
+        con.close()
+    by_part: dict[str, list[str]] = defaultdict(list)
+    missing = 0
+    for triplet_id, clip, part in rows:
+        try:
+            truth = read_truth(clips, clip)
+        except FileNotFoundError:
+            missing += 1
+            continue
+        if truth["grasped_part"] != part:
+            by_part[truth["grasped_part"]].append(triplet_id)
+    for part, ids in sorted(by_part.items()):
+        relabel(b, ids, "part", part, reason=f"synthetic truth of {clips}")
+    typer.echo(f"{bank}: {sum(map(len, by_part.values()))} triplets relabelled "
+               f"({', '.join(f'{p} {len(i)}' for p, i in sorted(by_part.items())) or 'none'}); "
+               f"{missing} without a sidecar under {clips}")
+
+
 def register(app: typer.Typer) -> None:
-    """Add ``synth`` (``synth hoi4d``) to the ``membank`` app."""
+    """Add ``synth`` (``synth hoi4d``, ``synth label-parts``) to the ``membank`` app."""
     app.add_typer(synth_app, name="synth")

@@ -5,9 +5,9 @@ import pytest
 
 pytest.importorskip("pybullet")
 
-from pipeline.eval import METHODS  # noqa: E402
-from pipeline.eval.episode import Runtime, prepare_episode, run_methods  # noqa: E402
-from pipeline.eval.record import OUTCOMES  # noqa: E402
+from pipeline.eval.episode import prepare_episode  # noqa: E402
+from pipeline.eval.methods import METHODS, Runtime, run_methods  # noqa: E402
+from pipeline.eval.record import FUNNEL, OUTCOMES  # noqa: E402
 from pipeline.eval.tasks import load_tasks  # noqa: E402
 
 
@@ -24,13 +24,16 @@ def test_episode_is_deterministic_scored_and_order_free(tiny_bank):
     prep_a, a = _run(tiny_bank, ["random_point"])
     prep_b, b = _run(tiny_bank, ["oracle", "random_point"])
     assert np.array_equal(prep_a.observation.color, prep_b.observation.color)
-    assert np.array_equal(prep_a.pointing.keypoints_3d, prep_b.pointing.keypoints_3d)
+    assert np.array_equal(prep_a.pointing.pose.keypoints_3d, prep_b.pointing.pose.keypoints_3d)
     ja, jb = a.to_json(), b.to_json()
     ja.pop("timings"), jb.pop("timings")
     assert ja == jb
     assert a.outcome in OUTCOMES and a.point is not None
     assert a.success == (a.outcome == "success")
     assert a.success <= (a.lifted and a.part_contact)
+    assert set(a.funnel) == set(FUNNEL) and a.funnel["success"] == a.success
+    assert a.funnel["topk_has_part"] is None and a.funnel["source_matches_part"] is None  # no retrieval stage
+    assert a.objects == 1 and a.gesture_error_mm["pointing"] > 0
 
 
 def test_every_execution_starts_from_the_prepared_world(tiny_bank):
@@ -75,23 +78,28 @@ def test_episode_cli_writes_a_readable_rrd(tiny_bank, tmp_path):
 
 
 def test_run_eval_wires_suite_records_and_report(tiny_bank, tmp_path):
-    from pipeline.eval import EvalOptions, run_eval
+    from pipeline.eval.runner import EvalOptions, run_eval
 
     opts = EvalOptions(bank=tiny_bank, out=tmp_path / "ev", episodes=1, tasks=["hammer.handle"], scenes=["single"],
                        methods=["random_point"], workers=1, progress=False)
     report = run_eval(opts)
     rows = report["suites"]["single/seen"]
     assert [r["method"] for r in rows] == ["random_point"] and rows[0]["sr"]["n"] == 1
+    assert set(rows[0]["funnel"]) == set(FUNNEL) and rows[0]["funnel"]["topk_has_part"] is None
+    assert report["meta"]["seeds"] == "0…0" and report["gesture_sensing"]["single/seen"]["pointing"]["episodes"] == 1
     assert (tmp_path / "ev" / "report.md").exists() and (tmp_path / "ev" / "sr.png").exists()
     assert run_eval(opts)["suites"] == report["suites"]  # resumed: nothing left to run, same numbers
     with pytest.raises(ValueError, match="unknown tasks"):
         run_eval(EvalOptions(bank=tiny_bank, out=tmp_path / "ev2", tasks=["nope"]))
+    assert EvalOptions(bank=tiny_bank, out=tmp_path, split="test", seed=3).first_seed == 1003
+    with pytest.raises(ValueError, match="leave the dev split"):
+        _ = EvalOptions(bank=tiny_bank, out=tmp_path, seed=995, episodes=10).first_seed
 
 
 def test_methods_map_onto_decide_configs(tiny_bank):
     from types import SimpleNamespace
 
-    from pipeline.eval import resolve_methods
+    from pipeline.eval.methods import resolve_methods
 
     tasks = load_tasks()
     rt = Runtime(tiny_bank, weights={"clip": "/models/clip"})

@@ -6,18 +6,10 @@ import zlib
 import numpy as np
 import pytest
 
-from pipeline.eval import (
-    METHODS,
-    RecordStore,
-    build_report,
-    build_suite,
-    plan,
-    render_markdown,
-    resolve_methods,
-    run_plan,
-    write_report,
-)
-from pipeline.eval.record import EpisodeRecord
+from pipeline.eval.methods import METHODS, method_stages, resolve_methods
+from pipeline.eval.record import FUNNEL, EpisodeRecord, RecordStore
+from pipeline.eval.report import build_report, render_markdown, write_report
+from pipeline.eval.runner import build_suite, plan, run_plan
 
 
 def fake_runner_factory():
@@ -31,8 +23,11 @@ def fake_runner_factory():
             ok = bool(rng.random() < p.get(m.name, 0.5))
             outcome = "success" if ok else "no_contact"
             dtm = 0.0 if ok else float(rng.random() * 0.3)
+            funnel = {k: (ok if v is not None else None) for k, v in method_stages(m).items()}
+            funnel.update(contact_on_part=ok, executed=True, success=ok)
             out.append(EpisodeRecord(spec.task, spec.scene, spec.seed, m.name, outcome=outcome, success=ok, lifted=ok,
-                                     dtm=dtm))
+                                     dtm=dtm, dtm_crop=dtm * 3, funnel=funnel, objects=4,
+                                     gesture_error_mm={"pointing": 10.0 + spec.seed, "grasp": None}))
         return out
 
     return run
@@ -102,12 +97,23 @@ def test_report(tmp_path):
     store = RecordStore(tmp_path)
     run_plan(plan(suite, methods, set()), fake_runner_factory, store, progress=False)
     report = write_report(tmp_path, list(METHODS), meta={"bank": "x"})
-    rows = {r["method"]: r for r in report["suites"]["clutter"]}
+    rows = {r["method"]: r for r in report["suites"]["clutter/seen"]}
     assert rows["full"]["sr"]["n"] == 60
     assert rows["full"]["sr"]["low"] > rows["no_pointing"]["sr"]["high"]
-    assert report["paired"]["clutter"]["no_pointing"]["low"] > 0
+    assert report["paired"]["clutter/seen"]["no_pointing"]["low"] > 0
+    # The funnel: counts per stage, null for a stage the method does not have (Robo-ABC: no gesture top-K).
+    full, robo = rows["full"]["funnel"], rows["robo_abc"]["funnel"]
+    assert list(full) == list(FUNNEL) and full["success"] == rows["full"]["sr"]["successes"]
+    assert robo["topk_has_part"] is None and robo["source_matches_part"] == rows["robo_abc"]["sr"]["successes"]
+    picks = report["target_picks"]["clutter/seen"]
+    assert picks["chance"] == pytest.approx(0.25) and picks["picks"]["n"] == 60
+    sensing = report["gesture_sensing"]["clutter/seen"]
+    assert sensing["pointing"]["episodes"] == 60 and sensing["pointing"]["median_mm"] == pytest.approx(24.5)
+    assert sensing["grasp"]["sensed"] == 0 and sensing["grasp"]["median_mm"] is None
     md = (tmp_path / "report.md").read_text()
     assert "| Full pipeline |" in md and "w/o pointing gesture" in md and "Per-task" in md
+    assert "Stage funnel" in md and "± half-width" in md and "chance (1 / objects) is 25%" in md
+    assert rows["full"]["dtm_crop"]["n"] == 60
     assert json.loads((tmp_path / "report.json").read_text())["meta"]["bank"] == "x"
     assert (tmp_path / "sr.png").stat().st_size > 1000
     assert render_markdown(build_report([], list(METHODS))) == ""

@@ -62,3 +62,23 @@ def test_rebuild_scene_gives_a_new_client_with_the_same_world_or_refuses():
             rebuild_scene(a, np.random.default_rng(4))
     finally:
         a.close()
+
+
+def test_the_target_stands_like_any_distractor():
+    from pipeline.eval.scenes import _place
+    from pipeline.sim.objects import build_object
+
+    rng = np.random.default_rng(0)
+    models = [build_object(name, np.random.default_rng(i)) for i, name in enumerate(["mug", "knife", "bowl", "hammer"])]
+    # Index 0 is the target: where it stands must not differ from where the others stand.
+    spots = {i: [] for i in range(len(models))}
+    for _ in range(400):
+        poses = _place(models, rng)
+        if poses is None:  # did not fit: build_scene draws again
+            continue
+        for i, (x, y, _) in enumerate(poses):
+            spots[i].append((x, y))
+    assert len(spots[0]) > 300
+    centres = np.array([np.mean(spots[i], axis=0) for i in spots])
+    spread = np.array([np.std(spots[i], axis=0) for i in spots])
+    assert np.abs(centres - centres.mean(0)).max() < 0.02 and np.abs(spread - spread.mean(0)).max() < 0.02

@@ -37,9 +37,9 @@ def capture(tmp_path_factory):
     """A rendered cluttered scene (no hands in it), its intended part, and the two gestures as keypoint files."""
     from pipeline.eval.scenes import SceneConfig, build_scene
     from pipeline.eval.tasks import intended_rotation, load_tasks
-    from pipeline.eval.user import GRASP_SHOW_OFFSET, GestureNoise, grasp_gesture, pointing_gesture
+    from pipeline.eval.user import EXACT, draw_person, grasp_gesture, grasp_target_for, pointing_gesture
     from pipeline.hands import write_keypoints_file
-    from pipeline.sim.hand_model import HandModel
+    from pipeline.observation import HandPose
 
     d = tmp_path_factory.mktemp("grasp_capture")
     task = load_tasks()[TASK]
@@ -50,20 +50,26 @@ def capture(tmp_path_factory):
         part = scene.part_mask(frame)
         obj = obs.object_masks[task.category]
         part_points = scene.part_points()
+        vs, us = np.nonzero(part)
+        i = len(us) // 2
+        p_cam = obs.intrinsics.deproject(np.array([us[i], vs[i]], float), obs.depth[vs[i], us[i]])
+        T = obs.T_base_cam
+        target = T[:3, :3] @ p_cam + T[:3, 3]
+        # The person's own gestures, without variation (sensing and its errors are tested in tests/eval).
+        person = draw_person(rng, variation=EXACT)
+        pointing_world = pointing_gesture(person, target, rng, EXACT)
+        grasp_world = grasp_gesture(person, grasp_target_for(scene.target.model.grasps, task.part, task.grasp_type),
+                                    scene.target.pose(), rng, EXACT)
     finally:
         scene.close()
-    vs, us = np.nonzero(part)
-    i = len(us) // 2
-    p_cam = obs.intrinsics.deproject(np.array([us[i], vs[i]], float), obs.depth[vs[i], us[i]])
-    T = obs.T_base_cam
-    target = T[:3, :3] @ p_cam + T[:3, 3]
-    # Pointing accuracy under noise is measured in test_pointing and benchmarks/; here the hand aims true.
-    model = HandModel()
-    pointing = pointing_gesture(model, target, T, obs.intrinsics, rng, GestureNoise(0.0, 0.0, 0.0))
-    quiet = GestureNoise(pointing_deg=0.0, grasp_deg=0.0, keypoint_m=0.001)
     R = intended_rotation(task, part_points, target)
-    gesture = grasp_gesture(model, task.grasp_type, R, target + np.asarray(GRASP_SHOW_OFFSET), T, obs.intrinsics,
-                            rng, quiet)
+    T_cam_base = np.linalg.inv(T)
+
+    def as_seen(joints_world):
+        cam = joints_world @ T_cam_base[:3, :3].T + T_cam_base[:3, 3]
+        return HandPose(obs.intrinsics.project(cam), cam, "right")
+
+    pointing, gesture = as_seen(pointing_world), as_seen(grasp_world)
     cv2.imwrite(str(d / "color.png"), cv2.cvtColor(obs.color, cv2.COLOR_RGB2BGR))
     cv2.imwrite(str(d / "depth.png"), depth_to_millimetres(obs.depth))
     K = obs.intrinsics
@@ -85,11 +91,11 @@ def test_grasp_end_to_end(bank, capture, tmp_path, invoke):
                   "--T-base-cam", d / "cam.json", "--out", out, "--rrd", rrd)
     assert res.exit_code == 0, res.output
     report = json.loads(out.read_text())
-    # The pointing ray lands on the intended part (seen from the user, the handle's near side can come
-    # before the point aimed at, so p* is only required to be on the part, near that point).
+    # The pointing ray (the runtime's line through wrist and index joints, not the person's finger line)
+    # lands on the intended object, near the point the person meant.
     u, v = np.rint(report["pointing"]["pixel"]).astype(int)
-    assert capture["part"][v, u]
-    assert np.linalg.norm(np.array(report["pointing"]["point"]) - capture["target"]) < 0.04
+    assert capture["object"][v, u]
+    assert np.linalg.norm(np.array(report["pointing"]["point"]) - capture["target"]) < 0.06
     # The grasp is on the pointed object: its centre lies within 3 cm of that object's surface points and
     # nearer to them than to any of the 2–5 other objects on the table.
     obs = capture["obs"]

@@ -157,24 +157,21 @@ def test_crop_with_padding():
 
 
 @pytest.mark.parametrize("pixel", [(160, 150), (95, 160), (220, 200)])
-def test_parametric_hand_with_outliers(scene_obs, pixel):
-    """The synthetic world's pointing hand (pipeline.sim), 1 of its 5 finger keypoints an outlier."""
+def test_parametric_hand_points_near_what_the_finger_aims_at(scene_obs, pixel):
+    """The synthetic world's pointing hand (the evaluation's person, finger aimed at the target): the
+    runtime's line through wrist and index joints is not the finger's own line, but lands near its target.
+    (Robustness to outlier joints is tested above on hands whose wrist lies on the finger's line: a real
+    hand's wrist does not, and one corrupted joint then moves the hit by up to the wrist's offset.)"""
     pytest.importorskip("pipeline.sim.hand_model")
-    from pipeline.eval.user import GestureNoise, pointing_gesture
+    from pipeline.eval.user import EXACT, Person, pointing_gesture
     from pipeline.sim.hand_model import HandModel
 
     target = true_hit(SCENE, np.zeros(3), INTRINSICS.deproject(np.array(pixel, float), 1.0))
-    user = np.array([0.45, -0.35, -0.6])
-    hand = pointing_gesture(HandModel(), target, np.eye(4), INTRINSICS, np.random.default_rng(0),
-                            GestureNoise(0.0, 0.0, 0.0), user_direction=tuple(user), distance=0.2)
-    origin, d, _ = fit_pointing_ray(hand.keypoints_3d)
-    hit = true_hit(SCENE, origin, d)
-    assert np.linalg.norm(hit - target) < 1e-6  # the clean hand aims exactly at the target
-    rng = np.random.default_rng(5)
-    for joint in (WRIST, *POINTING_JOINTS):
-        kp = _outlier(hand.keypoints_3d, joint, rng)
-        res = locate_target(HandPose(INTRINSICS.project(kp), kp, "right"), scene_obs)
-        assert np.linalg.norm(res.point - hit) < 0.01, (joint, res.point, hit)
+    shoulder = target + 0.5 * np.array([0.45, -0.35, -0.6]) / np.linalg.norm([0.45, -0.35, -0.6])
+    person = Person(HandModel(), "right", shoulder, shoulder, (1.0, 1.0, 1.0, 1.0))
+    kp = pointing_gesture(person, target, np.random.default_rng(0), EXACT)
+    res = locate_target(HandPose(INTRINSICS.project(kp), kp, "right"), scene_obs)
+    assert np.linalg.norm(res.point - target) < 0.05
 
 
 def test_noisy_depth_with_flying_pixels(scene_obs):
