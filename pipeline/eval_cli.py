@@ -32,9 +32,6 @@ def _weights(items: list[str] | None) -> dict[str, str]:
     return out
 
 
-HANDS_HELP = ("How the person's gestures are sensed from their rendered frames: 'simulated' (the projected joints "
-              "plus a WiLoR-class detector's published error, lifted with depth) or 'mediapipe' (the real "
-              "MediaPipe detector on the rendered hand).")
 SPLIT_HELP = ("Episode seeds: 'dev' (seeds from 0; choose thresholds and designs here) or 'test' (seeds from 1000; "
               "report these).")
 
@@ -58,18 +55,16 @@ def episode(
         None, "--rrd", help="Write a rerun recording here (with several methods: one file per method, "
         "suffixed with its name)."),
     as_json: bool = typer.Option(False, "--json", help="Print the records as JSON lines instead of a summary."),
-    hands: str = typer.Option("simulated", "--hands", help=HANDS_HELP),
 ) -> None:
     """Run one grasp episode on the simulated SR3: scene → observation → pointing and grasp gestures →
     pipeline.decide → execution → score (success = lifted and held with both fingers on the intended part;
     DTM of the contact point against the part's mask)."""
-    from pipeline.eval.episode import EpisodeConfig
     from pipeline.eval.methods import resolve_methods, run_episode
 
     try:
         chosen = resolve_methods(_split(methods) or ["full"])
         records = run_episode(bank, task, scene, seed, chosen, backend=backend, weights=_weights(backend_weights),
-                              rrd=rrd, config=EpisodeConfig(hands=hands))
+                              rrd=rrd)
     except (FileNotFoundError, ValueError, KeyError) as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from None
@@ -104,7 +99,6 @@ def evaluate(
     workers: int = typer.Option(min(2, os.cpu_count() or 1), "--workers", "-j", help="Worker processes."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show the progress bar."),
     report_only: bool = typer.Option(False, "--report-only", help="Only rewrite the report from episodes.jsonl."),
-    hands: str = typer.Option("simulated", "--hands", help=HANDS_HELP),
 ) -> None:
     """Evaluate GAT-Grasp in simulation: every task × scene × seed, every method on the same episodes;
     prints and writes the per-task SR table, the ablation/baseline table with 95% intervals (Wilson for SR,
@@ -124,7 +118,7 @@ def evaluate(
             options = EvalOptions(
                 bank=bank, out=out, episodes=episodes, seed=seed, split=split, tasks=_split(tasks) or None,
                 scenes=_split(scenes) or None, methods=_split(methods) or None, backend=backend,
-                weights=_weights(backend_weights), workers=workers, progress=progress, hands=hands,
+                weights=_weights(backend_weights), workers=workers, progress=progress,
             )
             run_eval(options)
     except (FileNotFoundError, ValueError, KeyError) as exc:

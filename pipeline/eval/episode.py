@@ -56,14 +56,12 @@ class EpisodeConfig:
     Attributes:
         variation: how the person's gestures vary (:class:`pipeline.eval.user.Variation`).
         detector: the simulated detector's error (:class:`pipeline.eval.sensing.DetectorNoise`).
-        hands: how gestures are sensed: 'simulated' or 'mediapipe' (:mod:`pipeline.eval.sensing`).
         side: the person's hand.
         min_lift: how far the object must rise to count as lifted, metres.
     """
 
     variation: Variation = field(default_factory=Variation)
     detector: DetectorNoise = field(default_factory=DetectorNoise)
-    hands: str = "simulated"
     side: str = "right"
     min_lift: float = 0.10
 
@@ -144,10 +142,8 @@ def _in_view(camera):
 
 
 def prepare_episode(task: Task, scene_kind: str, seed: int, config: EpisodeConfig | None = None,
-                    scene_config=None, detector=None) -> PreparedEpisode:
-    """Build the episode's scene, observation, person and sensed gestures (see the module docstring).
-
-    ``detector``: the hand detector for ``config.hands == 'mediapipe'`` (built once per process)."""
+                    scene_config=None) -> PreparedEpisode:
+    """Build the episode's scene, observation, person and sensed gestures (see the module docstring)."""
     from pipeline.eval.scenes import TABLE_Z, build_scene
 
     cfg = config or EpisodeConfig()
@@ -176,7 +172,7 @@ def prepare_episode(task: Task, scene_kind: str, seed: int, config: EpisodeConfi
         gestures = {"pointing": gesture_frame(scene, pointing_world, person),
                     "grasp": gesture_frame(scene, grasp_world, person)}
         t4 = time.perf_counter()
-        sensed = {name: sense(g, K, rng, cfg.hands, cfg.detector, detector) for name, g in gestures.items()}
+        sensed = {name: sense(g, K, rng, cfg.detector) for name, g in gestures.items()}
         timings = {"scene": t1 - t0, "render": t2 - t1, "gestures": t3 - t2, "gesture_frames": t4 - t3,
                    "sensing": time.perf_counter() - t4}
         return PreparedEpisode(

@@ -179,17 +179,6 @@ class Runtime:
         self.min_lift = min_lift
         self._categories: dict[str, str] | None = None
         self._parts: dict[str, tuple[str | None, str | None]] | None = None
-        self._detector = None
-
-    def hand_detector(self, config: EpisodeConfig | None):
-        """The real hand detector the episodes' gestures go through, when ``config.hands`` asks for one."""
-        if config is None or config.hands != "mediapipe":
-            return None
-        if self._detector is None:
-            from pipeline.hands.mediapipe_backend import MediapipeHandDetector
-
-            self._detector = MediapipeHandDetector()
-        return self._detector
 
     def triplet_part(self, triplet_id: str) -> tuple[str | None, str | None]:
         """``(category, part)`` of a bank triplet (for the funnel; the decision never sees it)."""
@@ -401,7 +390,7 @@ def run_episode(bank, task: str, scene: str, seed: int, methods, backend: str | 
     if task not in table:
         raise ValueError(f"unknown task {task!r}; known: {', '.join(table)}")
     runtime = Runtime(bank, backend, weights)
-    prep = prepare_episode(table[task], scene, seed, config, detector=runtime.hand_detector(config))
+    prep = prepare_episode(table[task], scene, seed, config)
     try:
         return run_methods(prep, methods, runtime, rrd)
     finally:

@@ -164,7 +164,6 @@ class EvalOptions:
     workers: int = 1
     progress: bool = True
     tasks_csv: Path | None = None
-    hands: str = "simulated"
 
     @property
     def first_seed(self) -> int:
@@ -177,20 +176,17 @@ class EvalOptions:
         return SEED_SPLITS[self.split] + self.seed
 
 
-def _episode_runner(bank: str, backend: str | None, weights: dict[str, str], tasks_csv: str | None,
-                    hands: str = "simulated") -> EpisodeRunner:
+def _episode_runner(bank: str, backend: str | None, weights: dict[str, str], tasks_csv: str | None) -> EpisodeRunner:
     """Per worker: open the bank once, then prepare each episode and run its methods on it."""
-    from pipeline.eval.episode import EpisodeConfig, prepare_episode
+    from pipeline.eval.episode import prepare_episode
     from pipeline.eval.methods import Runtime, run_methods
     from pipeline.eval.tasks import TASKS_CSV, load_tasks
 
     table = load_tasks(tasks_csv or TASKS_CSV)
     runtime = Runtime(bank, backend, weights)
-    config = EpisodeConfig(hands=hands)
-    detector = runtime.hand_detector(config)
 
     def run(spec: EpisodeSpec, methods: Sequence[Method]) -> list[EpisodeRecord]:
-        prep = prepare_episode(table[spec.task], spec.scene, spec.seed, config, detector=detector)
+        prep = prepare_episode(table[spec.task], spec.scene, spec.seed)
         try:
             return run_methods(prep, list(methods), runtime)
         finally:
@@ -218,7 +214,7 @@ def run_eval(options: EvalOptions) -> dict:
     store = RecordStore(options.out)
     work = plan(suite, methods, store.done())
     factory = partial(_episode_runner, str(options.bank), options.backend, dict(options.weights),
-                      str(options.tasks_csv) if options.tasks_csv else None, options.hands)
+                      str(options.tasks_csv) if options.tasks_csv else None)
     started = time.perf_counter()
     run_plan(work, factory, store, options.workers, options.progress)
     meta = {
@@ -229,7 +225,6 @@ def run_eval(options: EvalOptions) -> dict:
         "tasks": len(tasks),
         "scenes": ",".join(options.scenes or SCENES),
         "backend": options.backend or "default",
-        "hands": options.hands,
         "workers": options.workers,
         "runs this call": work.runs,
         "wall s this call": round(time.perf_counter() - started, 1),

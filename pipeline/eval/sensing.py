@@ -23,9 +23,9 @@ from has no hand in it. What reaches the runtime is what a camera and a hand det
    frame's depth, as ``membank grasp`` lifts a detector's output.
 
 A hand of which fewer than :data:`MIN_JOINTS_IN_FRAME` joints fall in the frame is not detected (a
-detector needs to see the hand). With ``hands='mediapipe'`` the frames go through the MediaPipe backend
-instead (:class:`pipeline.hands.mediapipe_backend.MediapipeHandDetector`), the real detector on the
-rendered capsule hand.
+detector needs to see the hand). The real MediaPipe detector (``pipeline.hands.mediapipe_backend``) finds
+no hand in these renders of the capsule hand (0 of 24 gesture frames, 12 cluttered episodes), so it is
+not offered here.
 """
 
 from __future__ import annotations
@@ -36,9 +36,8 @@ import numpy as np
 
 from membank.hand import NUM_JOINTS, WRIST, HandSide
 from pipeline.hands.lifting import lift_keypoints
-from pipeline.observation import HandPose, Observation
+from pipeline.observation import HandPose
 
-HAND_SENSORS = ("simulated", "mediapipe")
 MIN_JOINTS_IN_FRAME = 15
 # A joint counts as seen when the frame shows the hand there no more than this in front of the joint
 # (the skin over a joint is a finger radius, ≤ 1.3 cm, nearer the camera).
@@ -148,34 +147,16 @@ def detect(gesture: GestureFrame, intrinsics, rng: np.random.Generator,
     return keypoints_2d, shape
 
 
-def sense(gesture: GestureFrame, intrinsics, rng: np.random.Generator, hands: str = "simulated",
-          noise: DetectorNoise = DetectorNoise(), detector=None) -> SensedHand:
-    """The runtime's view of one gesture: detected in ``gesture.frame`` and lifted with its depth.
-
-    Args:
-        gesture: the rendered gesture.
-        intrinsics: the camera's.
-        rng: the episode's generator (the simulated detector's noise).
-        hands: 'simulated' (:func:`detect`) or 'mediapipe' (``detector`` runs on the frame).
-        detector: a :class:`pipeline.hands.base.HandDetector` for ``hands='mediapipe'``.
-    """
-    if hands not in HAND_SENSORS:
-        raise ValueError(f"unknown hand sensor {hands!r}; expected one of {HAND_SENSORS}")
-    frame = gesture.frame
-    if hands == "mediapipe":
-        obs = Observation(frame.rgb, frame.depth, intrinsics)
-        found = [hp for hp in detector.detect(obs) if hp.side == gesture.side]
-        if not found:
-            return SensedHand(None, why=f"{detector.name} found no {gesture.side} hand in the gesture frame")
-        true_wrist = intrinsics.project(gesture.joints_cam[WRIST])
-        best = min(found, key=lambda hp: float(np.linalg.norm(hp.keypoints_2d[WRIST] - true_wrist)))
-        return SensedHand(best, best.keypoints_2d)
+def sense(gesture: GestureFrame, intrinsics, rng: np.random.Generator,
+          noise: DetectorNoise = DetectorNoise()) -> SensedHand:
+    """The runtime's view of one gesture: detected in ``gesture.frame`` (:func:`detect`) and lifted with its
+    depth by the runtime's :func:`pipeline.hands.lifting.lift_keypoints`."""
     detected = detect(gesture, intrinsics, rng, noise)
     if detected is None:
         return SensedHand(None, why=f"the {gesture.side} hand is mostly outside the camera's view")
     keypoints_2d, shape = detected
     try:
-        lifted = lift_keypoints(keypoints_2d, frame.depth, intrinsics, relative_3d=shape)
+        lifted = lift_keypoints(keypoints_2d, gesture.frame.depth, intrinsics, relative_3d=shape)
     except ValueError as exc:
         return SensedHand(None, keypoints_2d, why=f"lifting failed: {exc}")
     return SensedHand(HandPose(keypoints_2d, lifted.keypoints_3d, gesture.side), keypoints_2d)

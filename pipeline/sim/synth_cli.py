@@ -79,7 +79,8 @@ def label_parts_command(
     HOI4D names parts by palette label, and one label may cover two parts (a mug's body and handle); the
     evaluation's stage funnel needs the parts themselves. Writes curation 'relabel' rows of the field
     `part` (undo with `membank curate`); the runtime's decisions never read the field. Triplets of clips
-    without a sidecar are left as they are.
+    without a sidecar are left as they are. Prints the bank's composition (category × part × grasp type ×
+    hand, from the sidecars).
     """
     from collections import defaultdict
 
@@ -97,6 +98,7 @@ def label_parts_command(
     finally:
         con.close()
     by_part: dict[str, list[str]] = defaultdict(list)
+    composition: dict[tuple[str, str, str, str], int] = defaultdict(int)
     missing = 0
     for triplet_id, clip, part in rows:
         try:
@@ -104,10 +106,14 @@ def label_parts_command(
         except FileNotFoundError:
             missing += 1
             continue
+        composition[(truth["category"], truth["grasped_part"], truth["grasp_type"], truth["hand_side"])] += 1
         if truth["grasped_part"] != part:
             by_part[truth["grasped_part"]].append(triplet_id)
     for part, ids in sorted(by_part.items()):
         relabel(b, ids, "part", part, reason=f"synthetic truth of {clips}")
+    typer.echo("| category | part | grasp type | hand | triplets |\n|---|---|---|---|---|")
+    for (cat, part, grasp, hand), n in sorted(composition.items()):
+        typer.echo(f"| {cat} | {part} | {grasp} | {hand} | {n} |")
     typer.echo(f"{bank}: {sum(map(len, by_part.values()))} triplets relabelled "
                f"({', '.join(f'{p} {len(i)}' for p, i in sorted(by_part.items())) or 'none'}); "
                f"{missing} without a sidecar under {clips}")

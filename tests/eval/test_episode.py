@@ -116,3 +116,27 @@ def test_methods_map_onto_decide_configs(tiny_bank):
     # A category the bank lacks (unseen): RAM falls back to image retrieval over the whole bank.
     unseen = rt.decide_config(SimpleNamespace(task=tasks["pan.handle"], candidate_seed=0), METHODS["ram"])
     assert unseen.retrieval == "image" and unseen.category is None
+
+
+def test_label_parts_names_the_grasped_parts_for_the_funnel(tiny_bank, tmp_path):
+    import shutil
+
+    from typer.testing import CliRunner
+
+    from membank.bank import Bank
+    from membank.cli import _register_plugins, app
+    from pipeline.sim.clips import read_truth
+
+    bank = tmp_path / "bank"
+    shutil.copytree(tiny_bank, bank)
+    clips = tiny_bank.parent / "hoi4d"
+    _register_plugins(app)
+    result = CliRunner().invoke(app, ["synth", "label-parts", str(bank), "--clips", str(clips)])
+    assert result.exit_code == 0, result.output
+    assert "| category | part | grasp type | hand | triplets |" in result.output
+    con = Bank.open(bank).connect()
+    rows = con.execute("SELECT clip, part FROM bank").fetchall()
+    con.close()
+    assert rows and all(part == read_truth(clips, clip)["grasped_part"] for clip, part in rows)
+    again = CliRunner().invoke(app, ["synth", "label-parts", str(bank), "--clips", str(clips)])
+    assert "0 triplets relabelled" in again.output
