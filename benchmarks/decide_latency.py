@@ -19,6 +19,7 @@ the two holds on a noisy machine; it is slow, so it runs the first ``--reference
 
     .venv/bin/python benchmarks/decide_latency.py [--bank BANK] [--observations 50] [--threads 1,2]
         [--impl both|new|reference] [--reference a700a20] [--reference-observations 12]
+        [--candidates '{"num_seeds": 24}'] [--json timings.json]
 """
 
 from __future__ import annotations
@@ -125,10 +126,13 @@ def worker(args: argparse.Namespace) -> None:
     from pipeline.decide import DecideConfig, decide
 
     bank = Bank.open(args.bank)
+    overrides = json.loads(args.candidates)
+    if "depths" in overrides:
+        overrides["depths"] = tuple(overrides["depths"])
 
     def run(item):
         _, obs, pointing, grasp, seed = item
-        cfg = DecideConfig(attention_sigma=0.03, candidate_config=CandidateConfig(seed=seed))
+        cfg = DecideConfig(attention_sigma=0.03, candidate_config=CandidateConfig(seed=seed, **overrides))
         t = time.perf_counter()
         try:
             d = decide(obs, pointing, grasp, bank, cfg)
@@ -146,13 +150,14 @@ def worker(args: argparse.Namespace) -> None:
     json.dump({"cold": cold, "warm": warm}, sys.stdout)
 
 
-def run_worker(impl_root: Path | None, threads: int, count: int, bank: Path, observations: Path) -> dict:
+def run_worker(impl_root: Path | None, threads: int, count: int, bank: Path, observations: Path,
+               candidates: str) -> dict:
     env = dict(os.environ, **{v: str(threads) for v in THREAD_VARS})
     if impl_root is not None:
         env["PYTHONPATH"] = str(impl_root)
     cores = sorted(os.sched_getaffinity(0))[:threads]
     cmd = [sys.executable, __file__, "--worker", "--bank", str(bank), "--observations-file", str(observations),
-           "--count", str(count), "--spawned", repr(time.time())]
+           "--count", str(count), "--candidates", candidates, "--spawned", repr(time.time())]
     out = subprocess.run(cmd, env=env, capture_output=True, text=True,
                          preexec_fn=lambda: os.sched_setaffinity(0, cores))
     if out.returncode:
@@ -164,6 +169,12 @@ def percentiles(result: dict, n: int | None = None) -> dict[str, tuple[float, fl
     rows = [r for r in result["warm"][:n] if "error" not in r]
     return {k: (float(np.percentile([r[k] for r in rows], 50)), float(np.percentile([r[k] for r in rows], 95)))
             for k in (*STAGES, "total")}
+
+
+def _same_decision(a: dict, b: dict) -> bool:
+    if "error" in a or "error" in b:
+        return a.get("error") == b.get("error")
+    return a["grasp_t"] == b["grasp_t"] and a["candidates"] == b["candidates"]
 
 
 def report(results: dict, ref_n: int) -> str:
@@ -182,6 +193,10 @@ def report(results: dict, ref_n: int) -> str:
     for t in sorted({t for _, t in cols}):
         if ("reference", t) in results and ("new", t) in results:
             ref, new = percentiles(results["reference", t]), percentiles(results["new", t], ref_n)
+            pairs = zip(results["reference", t]["warm"], results["new", t]["warm"][:ref_n], strict=True)
+            same = sum(_same_decision(a, b) for a, b in pairs)
+            lines.append(f"same decision as the reference ({t}T: chosen grasp centre and number of candidates, or "
+                         f"the same failure): {same}/{len(results['reference', t]['warm'])}")
             lines.append(f"speed-up {t}T on the same {ref_n} observations: p50 total "
                          f"{ref['total'][0] / new['total'][0]:.1f}x, grasp {ref['grasp'][0] / new['grasp'][0]:.1f}x, "
                          f"transfer {ref['transfer'][0] / new['transfer'][0]:.1f}x")
@@ -204,6 +219,8 @@ def main() -> None:
     parser.add_argument("--impl", choices=("both", "new", "reference"), default="both")
     parser.add_argument("--reference", default=REFERENCE, help="Commit of the reference implementation.")
     parser.add_argument("--reference-observations", type=int, default=12)
+    parser.add_argument("--candidates", default="{}",
+                        help='CandidateConfig overrides as JSON, e.g. \'{"num_seeds": 24}\' (default: none).')
     parser.add_argument("--json", type=Path, help="Write every timing here.")
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--observations-file", help=argparse.SUPPRESS)
@@ -228,12 +245,12 @@ def main() -> None:
         for threads in (int(t) for t in args.threads.split(",")):
             for impl in impls:
                 count = args.reference_observations if impl == "reference" else args.observations
-                results[impl, threads] = run_worker(roots[impl], threads, count, bank, obs_file)
+                results[impl, threads] = run_worker(roots[impl], threads, count, bank, obs_file, args.candidates)
                 print(f"{impl} {threads}T: {len(results[impl, threads]['warm'])} decisions", flush=True)
     commit = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True,
                             text=True).stdout.strip()
     print(f"\ndecide latency at {commit} (reference {args.reference}), bank {bank}, "
-          f"{args.observations} cluttered 640x480 observations")
+          f"{args.observations} cluttered 640x480 observations, candidate overrides {args.candidates}")
     print(report(results, args.reference_observations))
     if args.json:
         args.json.write_text(json.dumps({f"{i}-{t}": r for (i, t), r in results.items()}, indent=1))
