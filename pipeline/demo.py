@@ -2,9 +2,11 @@
 
 1. ``membank synth hoi4d``  — render a small set of synthetic clips in the real HOI4D layout;
 2. ``membank ingest hoi4d`` — mine them into an affordance memory bank;
-3. ``membank eval``         — grasp episodes on the simulated SR3 in cluttered scenes: the full pipeline
-   against "w/o pointing", "w/o grasp gesture" and the Robo-ABC-style baseline, n and 95% intervals per
-   row (prints the table; OUT/eval/report.md, report.json, sr.png);
+3. ``membank eval``         — a slice of the benchmark suite (docs/evaluation.md): the first test seeds of the
+   cluttered seen-category tasks, the full pipeline against "w/o pointing", "w/o grasp gesture" and the
+   Robo-ABC-style baseline, n, 95% intervals and the stage funnel per row (prints the table;
+   OUT/eval/report.md, report.json, sr.png). A 16-triplet bank is far too small to separate methods;
+   the benchmark's bank has 560;
 4. ``membank episode --rrd`` — rerun recordings of a few episodes (OUT/episodes/*.rrd).
 
 Each step is resumable (re-running the demo finishes an interrupted one). Timings go to OUT/demo.json.
@@ -51,7 +53,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--clips", type=int, default=16, help="Synthetic clips to render and ingest (default 16).")
     parser.add_argument("--episodes", type=int, default=3, help="Seeds per task in the evaluation (default 3).")
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1), help="Worker processes.")
-    parser.add_argument("--seed", type=int, default=0, help="Seed of the synthetic set and of the episodes.")
+    parser.add_argument("--seed", type=int, default=0, help="Seed of the synthetic set.")
     args = parser.parse_args(argv)
 
     out: Path = args.out
@@ -65,11 +67,13 @@ def main(argv: list[str] | None = None) -> None:
     _run("ingest", ["ingest", "hoi4d", str(clips), "--out", str(bank), "--workers", str(args.workers)], timings,
          ok_codes=(0, 1))
     _run("eval", ["eval", "--bank", str(bank), "--out", str(results), "--episodes", str(args.episodes),
-                  "--seed", str(args.seed), "--scenes", "clutter", "--tasks", ",".join(_seen_tasks()),
+                  "--split", "test", "--scenes", "clutter", "--tasks", ",".join(_seen_tasks()),
                   "--methods", ",".join(DEMO_METHODS), "--workers", str(args.workers)], timings)
+    from pipeline.eval.runner import SEED_SPLITS
+
     for task, seed in RRD_EPISODES:
         _run(f"episode {task}", ["episode", "--bank", str(bank), "--task", task, "--scene", "clutter",
-                                 "--seed", str(seed), "--method", "full,robo_abc",
+                                 "--seed", str(SEED_SPLITS["test"] + seed), "--method", "full,robo_abc",
                                  "--rrd", str(rrd / f"{task}.clutter.{seed}.rrd")], timings)
     timings["total"] = round(time.perf_counter() - start, 1)
     (out / "demo.json").write_text(json.dumps({"timings_s": timings, "args": {k: str(v) for k, v in
