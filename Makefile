@@ -10,7 +10,7 @@ export RAY_USAGE_STATS_ENABLED = 0
 export HF_HUB_OFFLINE = 1
 export PYTHONDONTWRITEBYTECODE = 1
 
-.PHONY: install demo test lint clean
+.PHONY: install demo test lint clean benchmark-eval
 
 install: $(STAMP)
 
@@ -29,6 +29,19 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(PY) -m pytest -q
+
+# The grasp benchmark (docs/evaluation.md): its bank, then the ten-method suite on the test seeds.
+BENCH   ?= build
+METHODS := full,no_pointing,no_transfer,no_rotation,no_grasp_gesture,no_generator,robo_abc,ram,random_point,oracle
+MEMBANK := $(VENV)/bin/membank
+
+benchmark-eval: $(STAMP)
+	$(MEMBANK) synth hoi4d $(BENCH)/bench-clips --clips 560 --seed 1000 --size 640x360 -j 2
+	$(MEMBANK) ingest hoi4d $(BENCH)/bench-clips --out $(BENCH)/bench-bank -j 2 || test $$? -eq 1
+	$(MEMBANK) synth label-parts $(BENCH)/bench-bank --clips $(BENCH)/bench-clips
+	$(MEMBANK) embed $(BENCH)/bench-bank
+	$(MEMBANK) eval --bank $(BENCH)/bench-bank --out $(BENCH)/bench-eval --split test --scenes clutter \
+	  --episodes 28 --methods $(METHODS) -j 2
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check --fix .
