@@ -348,6 +348,21 @@ def _evaluate_seed(
     c = np.where(ok, (y_lo + y_hi) / 2, 0.0)
     w = np.where(ok, width, 0.0)
 
+    if plane_offset is not None:
+        # Lowest finger and palm corners above the table plane (heights along ``up``); first, as it needs no
+        # points and spares the collision tests below the frames it rules out.
+        h0 = float(up @ seed) + plane_offset
+        ua = np.array([float(up @ a) for a in approaches])[:, None, None]  # (K, 1, 1)
+        uy = np.stack([(R[:, :, 1] @ up)[:, None] for R in rotations])  # (K, A, 1)
+        uz = np.stack([(R[:, :, 2] @ up)[:, None] for R in rotations])
+        d3 = depths[None]  # (1, 1, D)
+        ck, wk = c.reshape(K, A, D), w.reshape(K, A, D)
+        finger_y = np.minimum((ck - wk / 2 - ft) * uy, (ck + wk / 2 + ft) * uy)
+        finger = h0 + np.minimum(ua * d3, ua * (d3 - g.finger_length)) + finger_y - np.abs(uz) * fh
+        palm_low = (h0 + np.minimum(ua * (d3 - g.finger_length), ua * (d3 - g.finger_length - g.palm_thickness))
+                    + ck * uy - np.abs(uy) * g.palm_width / 2 - np.abs(uz) * g.palm_depth / 2)
+        ok &= ((finger >= cfg.table_clearance) & (palm_low >= cfg.table_clearance)).reshape(-1)
+
     # Finger columns (everything a finger passes through from its start pose to the grasp) and the palm
     # column must be empty; only frames still ok are tested.
     live = ok.reshape(F, D).any(axis=1)[frame_of]
@@ -356,32 +371,20 @@ def _evaluate_seed(
     yc, we = np.abs(y[e][:, None] - c[fde]), w[fde]
     col = (xe >= depths - g.finger_length - cfg.approach_clearance) & (xe <= depths)
     ok &= np.bincount(fde[col & (yc >= we / 2) & (yc <= we / 2 + ft)], minlength=FD) == 0
+    live = ok.reshape(F, D).any(axis=1)[frame_of]
     e = np.flatnonzero(live & (np.abs(z) <= g.palm_depth / 2) & (x <= d_hi - g.finger_length))
     xe, fde = x[e][:, None], frame_of[e][:, None] * D + np.arange(D)
     palm_x = depths - g.finger_length
     palm = (xe <= palm_x) & (xe >= palm_x - g.palm_thickness - cfg.approach_clearance)
     ok &= np.bincount(fde[palm & (np.abs(y[e][:, None] - c[fde]) <= g.palm_width / 2)], minlength=FD) == 0
     ok = ok.reshape(K, A, D)
-    c, w = c.reshape(K, A, D), w.reshape(K, A, D)
-    if plane_offset is not None:
-        # Lowest finger and palm corners above the table plane (heights along ``up``).
-        h0 = float(up @ seed) + plane_offset
-        ua = np.array([float(up @ a) for a in approaches])[:, None, None]  # (K, 1, 1)
-        uy = np.stack([(R[:, :, 1] @ up)[:, None] for R in rotations])  # (K, A, 1)
-        uz = np.stack([(R[:, :, 2] @ up)[:, None] for R in rotations])
-        d3 = depths[None]  # (1, 1, D)
-        finger_y = np.minimum((c - w / 2 - ft) * uy, (c + w / 2 + ft) * uy)
-        finger = h0 + np.minimum(ua * d3, ua * (d3 - g.finger_length)) + finger_y - np.abs(uz) * fh
-        palm_low = (h0 + np.minimum(ua * (d3 - g.finger_length), ua * (d3 - g.finger_length - g.palm_thickness))
-                    + c * uy - np.abs(uy) * g.palm_width / 2 - np.abs(uz) * g.palm_depth / 2)
-        ok &= (finger >= cfg.table_clearance) & (palm_low >= cfg.table_clearance)
     ki, ai, di = np.nonzero(ok)
     if len(ki) == 0:
         return None
     chosen = (ki * A + ai) * D + di
     # Antipodal: share of the points near each jaw whose normal lies in its friction cone; the better jaw
     # counts fully, the other half (a single view rarely sees both contact faces).
-    y_lo, y_hi, cf = y_lo[chosen], y_hi[chosen], c.reshape(-1)[chosen]
+    y_lo, y_hi, cf = y_lo[chosen], y_hi[chosen], c[chosen]
     slot = np.full(FD, -1)
     slot[chosen] = np.arange(len(chosen))
     j = slot[in_fd]
