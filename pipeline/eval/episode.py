@@ -266,9 +266,19 @@ def execute(prep: PreparedEpisode, grasp, min_lift: float = 0.10) -> dict:
 EXECUTED = ("success", "wrong_part", "slipped", "no_contact")
 
 
-def score(prep: PreparedEpisode, method: str, decided, min_lift: float = 0.10) -> EpisodeRecord:
+def _grasp_key(grasp) -> bytes:
+    return b"".join(np.asarray(v, dtype=np.float64).tobytes() for v in (grasp.t, grasp.R, grasp.width, grasp.depth,
+                                                                        grasp.height))
+
+
+def score(prep: PreparedEpisode, method: str, decided, min_lift: float = 0.10,
+          executions: dict | None = None) -> EpisodeRecord:
     """Execute a method's decision (:class:`pipeline.eval.methods.MethodDecision`) and turn it into an
-    :class:`EpisodeRecord`, funnel included (the decision's own stages, then contact, execution, success)."""
+    :class:`EpisodeRecord`, funnel included (the decision's own stages, then contact, execution, success).
+
+    ``executions``: facts of grasps already executed in this episode, by grasp; a grasp another method
+    chose too is not executed again (every execution starts from the same rebuilt world, so its facts
+    would be the same). None executes every time (``prep.executed`` is then this grasp's world)."""
     errors = prep.gesture_errors()
     rec = EpisodeRecord(prep.task.name, prep.scene_kind, prep.seed, method, split=prep.task.split,
                         backend=decided.backend, retrieved=list(decided.retrieved), timings=dict(decided.timings),
@@ -287,7 +297,13 @@ def score(prep: PreparedEpisode, method: str, decided, min_lift: float = 0.10) -
         rec.error = decided.error
     else:
         t = time.perf_counter()
-        facts = execute(prep, decided.grasp, min_lift)
+        key = _grasp_key(decided.grasp) if executions is not None else None
+        if key is not None and key in executions:
+            facts = executions[key]
+        else:
+            facts = execute(prep, decided.grasp, min_lift)
+            if key is not None:
+                executions[key] = facts
         rec.timings["execute"] = time.perf_counter() - t
         rec.outcome = facts["outcome"]
         rec.lifted = facts["lifted"]

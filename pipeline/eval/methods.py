@@ -361,6 +361,8 @@ EVAL_CANDIDATES = {"num_seeds": 24, "approach_azimuths": 4, "num_angles": 6, "de
 def run_methods(prep: PreparedEpisode, methods, runtime: Runtime, rrd: str | Path | None = None) -> list[EpisodeRecord]:
     """Every method on one prepared episode, in order; a failing method is recorded and the others go on."""
     records = []
+    # Recordings show each method's own world after its grasp, so only runs without them share executions.
+    executions: dict | None = {} if rrd is None else None
     for method in methods:
         t = time.perf_counter()
         try:
@@ -368,7 +370,7 @@ def run_methods(prep: PreparedEpisode, methods, runtime: Runtime, rrd: str | Pat
         except Exception as exc:  # one method's failure must not cost the episode's other methods
             decided = MethodDecision(None, None, error=f"{type(exc).__name__}: {exc}", stages=method_stages(method))
         decided.timings.setdefault("decide", time.perf_counter() - t)
-        rec = score(prep, method.name, decided, runtime.min_lift)
+        rec = score(prep, method.name, decided, runtime.min_lift, executions)
         rec.timings.update({f"prepare_{k}": v for k, v in prep.timings.items()})
         records.append(rec)
         if rrd is not None:

@@ -140,10 +140,15 @@ def plan_grasp(robot, grasp_cam: Grasp, T_base_cam: np.ndarray, config: ExecuteC
             options.append(_plan_one(robot, g, flipped, open_width, q_now, cfg))
         except GraspRefused as exc:
             reasons.append(str(exc))
-    if not options:
-        # Both twins share position and approach, so the first reason speaks for both.
-        raise GraspRefused(reasons[0])
-    return min(options, key=lambda plan: _wrist_distance(plan.q_grasp, q_now))
+    # The straight lines, the costly check, only until one twin passes, the one nearer the wrist first.
+    for plan in sorted(options, key=lambda plan: _wrist_distance(plan.q_grasp, q_now)):
+        try:
+            _check_lines(robot, plan)
+            return plan
+        except GraspRefused as exc:
+            reasons.append(str(exc))
+    # Both twins share position and approach, so the first reason speaks for both.
+    raise GraspRefused(reasons[0])
 
 
 def _plan_one(robot, g: Grasp, flipped: bool, open_width: float, q_now: np.ndarray, cfg: ExecuteConfig) -> GraspPlan:
@@ -170,14 +175,18 @@ def _plan_one(robot, g: Grasp, flipped: bool, open_width: float, q_now: np.ndarr
     if q_pre is None or q_lift is None:
         which = "pre-grasp" if q_pre is None else "lift"
         raise GraspRefused(f"the {which} pose of the grasp at {np.round(T_grasp[:3, 3], 3).tolist()} m is out of reach")
+    return GraspPlan(g, flipped, T_pre, T_grasp, T_lift, q_pre, q_grasp, q_lift, open_width)
+
+
+def _check_lines(robot, plan: GraspPlan) -> None:
+    """The approach and lift lines of ``plan`` on robots that can plan them; :class:`GraspRefused` if not."""
     plan_line = getattr(robot, "plan_linear", None)
     if plan_line is not None:
         try:
-            plan_line(T_grasp, seed=q_pre)
-            plan_line(T_lift, seed=q_grasp)
+            plan_line(plan.T_grasp, seed=plan.q_pregrasp)
+            plan_line(plan.T_lift, seed=plan.q_grasp)
         except UnreachableError as exc:
             raise GraspRefused(f"approach or lift line is not feasible: {exc}") from exc
-    return GraspPlan(g, flipped, T_pre, T_grasp, T_lift, q_pre, q_grasp, q_lift, open_width)
 
 
 def execute_grasp(
