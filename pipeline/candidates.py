@@ -268,7 +268,8 @@ def _evaluate_seed(
     ``points``/``normals`` (N, 3) are the obstacles (the scene minus the table; ``tree`` indexes them).
     Frames are indexed ``f = approach · A + angle`` (A in-plane angles) and each check is one batched pass
     over flat (frame, neighbour) pairs, kept only where the check can still matter: the occupancy profile
-    sees the thin slab between the jaws, the collision tests only frames whose cluster fits the gripper.
+    sees the thin slab between the jaws, the collision tests only frames whose cluster fits the gripper and
+    whose hand clears the table.
     Returns None when no grasp passes.
     """
     g = cfg.gripper
