@@ -20,11 +20,18 @@ def bank(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def episode():
+    """An evaluation episode with the person's gestures as exact keypoints: these tests are about the
+    decision, not about sensing (tests/eval covers that)."""
+    from types import SimpleNamespace
+
     from pipeline.eval.episode import prepare_episode
     from pipeline.eval.tasks import load_tasks
+    from pipeline.observation import HandPose
 
     ep = prepare_episode(load_tasks()["hammer.handle"], "single", 0)
-    yield ep
+    K = ep.observation.intrinsics
+    exact = {name: HandPose(K.project(g.joints_cam), g.joints_cam, g.side) for name, g in ep.gestures.items()}
+    yield SimpleNamespace(observation=ep.observation, part_mask=ep.part_mask, **exact)
     ep.close()
 
 
