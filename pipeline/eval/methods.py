@@ -353,8 +353,9 @@ RANDOM_POINT_MIN_HEIGHT = 0.005
 ATTENTION_SIGMA = 0.03
 ORACLE_LAMBDA = 1.0
 
-# The grasp sampler budget of the evaluation: about a tenth of the runtime default's work per call, which
-# kept oracle success on 5 cluttered tasks (4/5 vs 3/5 with the default budget) at a quarter of the time.
+# The grasp sampler budget of the evaluation, lighter than the runtime's default: the default costs about
+# twice as much per decision (docs/benchmarks.md), which the ten-method suite cannot yet afford; as the
+# generator's default it loses 2 of 20 clutter scenes (18/20 top-1 lifts against 20/20).
 EVAL_CANDIDATES = {"num_seeds": 24, "approach_azimuths": 4, "num_angles": 6, "depths": (0.015, 0.03)}
 
 
