@@ -26,6 +26,24 @@ def register(app: typer.Typer) -> None:
     app.command("sql")(sql)
 
 
+def _run_location(out: str, run_id: str, resume: bool):
+    """``(bank location, run location)`` of ``--out``; without ``--resume`` the run's state is cleared first.
+    A bad ``--out`` exits with code 2."""
+    from membank import storage
+    from membank.ingest import jobs
+
+    try:
+        bank_loc = storage.resolve(out)
+    except ValueError as exc:
+        typer.echo(f"error: --out: {exc}", err=True)
+        raise typer.Exit(2) from None
+    run_loc = bank_loc / "runs" / run_id
+    if not resume:
+        for name in (jobs.DONE_FILE, jobs.FAILURES_FILE, jobs.WARNINGS_FILE):
+            (run_loc / name).delete()
+    return bank_loc, run_loc
+
+
 @ingest_app.command("hoi4d")
 def ingest_hoi4d(
     root: str = typer.Argument(..., help="HOI4D dataset folder or URI (file://…, s3://…; the *-root options too): "
@@ -128,15 +146,7 @@ def ingest_hoi4d(
                              source_surface=source_surface),
         shift_raw_masks=shift_raw_masks,
     )
-    try:
-        bank_loc = storage.resolve(out)
-    except ValueError as exc:
-        typer.echo(f"error: --out: {exc}", err=True)
-        raise typer.Exit(2) from None
-    run_loc = bank_loc / "runs" / run_id
-    if not resume:
-        for name in (jobs.DONE_FILE, jobs.FAILURES_FILE, jobs.WARNINGS_FILE):
-            (run_loc / name).delete()
+    bank_loc, run_loc = _run_location(out, run_id, resume)
     if workers is None:
         workers = 0 if engine == "ray" else os.cpu_count() or 1
     try:
@@ -206,7 +216,6 @@ def ingest_captures(
 
     Each gets a failure record naming the file and the problem in BANK/runs/<run-id>/failures.jsonl.
     """
-    from membank import storage
     from membank.ingest import captures, jobs
 
     try:
@@ -235,16 +244,8 @@ def ingest_captures(
         mining=captures.MiningOptions(crop_size=crop_size, num_contact_points=contact_points),
         hands=hands, hand_depth_margin=hand_depth_margin, object_extent=object_extent, source=source,
     )
-    try:
-        bank_loc = storage.resolve(out)
-    except ValueError as exc:
-        typer.echo(f"error: --out: {exc}", err=True)
-        raise typer.Exit(2) from None
-    run_loc = bank_loc / "runs" / run_id
-    if not resume:
-        for name in (jobs.DONE_FILE, jobs.FAILURES_FILE, jobs.WARNINGS_FILE):
-            (run_loc / name).delete()
-    engine = jobs.make_engine(os.cpu_count() or 1 if workers is None else workers, retries=retries)
+    bank_loc, run_loc = _run_location(out, run_id, resume)
+    engine = jobs.make_engine(workers if workers is not None else os.cpu_count() or 1, retries=retries)
     typer.echo(f"ingesting {len(specs)} captures into {bank_loc} (run {run_id}, "
                f"{getattr(engine, 'workers', 1)} workers)", err=True)
     summary = captures.run_captures(bank_loc, specs, options, engine=engine, progress=progress,

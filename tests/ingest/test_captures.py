@@ -130,6 +130,17 @@ def test_cli_ingests_good_captures_records_each_bad_one_and_resumes(clips, tmp_p
     assert Bank.open(bank_dir).connect().execute("select count(*) from triplets").fetchone()[0] == 2
 
 
+def test_cli_runs_as_many_workers_as_asked(clips, tmp_path, monkeypatch):
+    asked = []
+    real = jobs.make_engine
+    monkeypatch.setattr(jobs, "make_engine", lambda workers, **kw: asked.append(workers) or real(1, **kw))
+    write_capture(tmp_path / "captures" / "c0", clips[0])
+    for j in (3, 1):
+        _cli("ingest", "captures", tmp_path / "captures", "--out", tmp_path / f"bank{j}", "--hands", "keypoints-file",
+             "-j", j, "--no-progress")
+    assert asked == [3, 1]
+
+
 def test_cli_refuses_an_unknown_hand_backend_and_a_folder_without_captures(tmp_path):
     (tmp_path / "empty").mkdir()
     assert _cli("ingest", "captures", tmp_path / "empty", "--out", tmp_path / "bank").exit_code == 2
