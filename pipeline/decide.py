@@ -339,7 +339,7 @@ def decide(
 
         seeds = None
         if cfg.seed_on_target and roi_mask is not None:
-            seeds = _paste_mask(roi_mask, box, observation.size)
+            seeds = paste_mask(roi_mask, box, observation.size)
         decision.candidates = generate_candidates(
             observation, cfg.candidate_config, attention_center=decision.contact_point,
             attention_sigma=cfg.attention_sigma, object_mask=seeds,
@@ -359,7 +359,7 @@ def decide(
     return decision
 
 
-def _paste_mask(mask: np.ndarray, box: tuple[int, int, int, int], size: tuple[int, int]) -> np.ndarray | None:
+def paste_mask(mask: np.ndarray, box: tuple[int, int, int, int], size: tuple[int, int]) -> np.ndarray | None:
     """A crop mask pasted into a full ``size`` (W, H) image mask (None if nothing of it is inside)."""
     w, h = size
     full = np.zeros((h, w), bool)

@@ -147,14 +147,13 @@ def _on(mask: np.ndarray, pixel) -> bool:
 
 def _picks_target(object_mask: np.ndarray, roi_mask: np.ndarray | None, box: tuple[int, int, int, int]) -> bool:
     """Without pointing: whether the object the decision singled out (its ROI mask) is mostly the target."""
+    from pipeline.decide import paste_mask
+
     if roi_mask is None:
         return False
     h, w = object_mask.shape
-    x0, y0, x1, y1 = box
-    full = np.zeros((h, w), bool)
-    ix0, iy0, ix1, iy1 = max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
-    full[iy0:iy1, ix0:ix1] = roi_mask[iy0 - y0 : iy1 - y0, ix0 - x0 : ix1 - x0]
-    return bool(full.any() and (full & object_mask).sum() > 0.5 * full.sum())
+    full = paste_mask(roi_mask, box, (w, h))
+    return full is not None and bool((full & object_mask).sum() > 0.5 * full.sum())
 
 
 class Runtime:

@@ -29,12 +29,12 @@ from pathlib import Path
 
 from pipeline.eval.methods import METHODS, backend_method
 from pipeline.eval.record import FUNNEL, EpisodeRecord, RecordStore
+from pipeline.eval.scenes import SCENE_KINDS
 from pipeline.metrics import Mean, Rate, bootstrap_mean, paired_difference, success_rate
 
 REPORT_MD = "report.md"
 REPORT_JSON = "report.json"
 REPORT_PNG = "sr.png"
-SCENES = ("single", "clutter")
 
 
 @dataclass
@@ -164,7 +164,7 @@ def build_report(records: Sequence[EpisodeRecord], method_order: Sequence[str], 
         if "full" in groups:
             report["paired"][suite] = {m: paired_vs(suite_records, "full", m).as_dict()
                                        for m in _ordered(set(groups) - {"full"}, method_order)}
-    for scene in SCENES:
+    for scene in SCENE_KINDS:
         groups = _group(records, scene=scene)
         table: dict[str, dict[str, dict]] = {}
         for m in _ordered(groups, method_order):

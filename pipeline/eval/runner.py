@@ -22,8 +22,8 @@ from pathlib import Path
 from pipeline.eval.methods import DEFAULT_METHODS, Method, resolve_methods
 from pipeline.eval.record import EpisodeRecord, RecordStore
 from pipeline.eval.report import write_report
+from pipeline.eval.scenes import SCENE_KINDS
 
-SCENES = ("single", "clutter")
 # First seed of each split; a split holds SPLIT_SIZE seeds.
 SEED_SPLITS = {"dev": 0, "test": 1000}
 SPLIT_SIZE = 1000
@@ -44,8 +44,8 @@ def build_suite(tasks: Sequence[str], scenes: Sequence[str], episodes: int, seed
     """Every (task, scene) with ``episodes`` seeds ``seed … seed + episodes − 1``, interleaved by seed so an
     interrupted run has covered every task evenly."""
     for s in scenes:
-        if s not in SCENES:
-            raise ValueError(f"unknown scene kind {s!r}; expected one of {SCENES}")
+        if s not in SCENE_KINDS:
+            raise ValueError(f"unknown scene kind {s!r}; expected one of {SCENE_KINDS}")
     if episodes < 1:
         raise ValueError(f"episodes must be ≥ 1, got {episodes}")
     return [EpisodeSpec(t, s, seed + i) for i in range(episodes) for s in scenes for t in tasks]
@@ -210,7 +210,7 @@ def run_eval(options: EvalOptions) -> dict:
         raise ValueError(f"unknown tasks {unknown}; known: {', '.join(table)}")
     methods = resolve_methods(options.methods or DEFAULT_METHODS, [b for b in options.weights if b != options.backend])
     first = options.first_seed
-    suite = build_suite(tasks, options.scenes or SCENES, options.episodes, first)
+    suite = build_suite(tasks, options.scenes or SCENE_KINDS, options.episodes, first)
     store = RecordStore(options.out)
     work = plan(suite, methods, store.done())
     factory = partial(_episode_runner, str(options.bank), options.backend, dict(options.weights),
@@ -223,7 +223,7 @@ def run_eval(options: EvalOptions) -> dict:
         "episodes per (task, scene)": options.episodes,
         "seeds": f"{first}…{first + options.episodes - 1}",
         "tasks": len(tasks),
-        "scenes": ",".join(options.scenes or SCENES),
+        "scenes": ",".join(options.scenes or SCENE_KINDS),
         "backend": options.backend or "default",
         "workers": options.workers,
         "runs this call": work.runs,
