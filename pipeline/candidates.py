@@ -1,7 +1,7 @@
 """Weight-free grasp candidates from an RGB-D observation (a stand-in for HGGD / AnyGrasp), and the slot
 for those models' graspnetAPI output.
 
-GraspNet/GPD-style geometric sampling on the single-view cloud (shared/reference/robot-and-grasping.md §4):
+GraspNet/GPD-style geometric sampling on the single-view cloud (ten Pas et al., IJRR 2017; Fang et al., CVPR 2020):
 
 1. back-project the depth (camera frame), crop to the workspace, voxel-downsample;
 2. find the table plane (RANSAC): its points are neither seeds nor obstacles — the hand is checked against

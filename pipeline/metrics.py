@@ -1,7 +1,7 @@
 """How episodes are scored: Distance To Mask (DTM), success rate (SR), and their confidence intervals.
 
-DTM follows Robo-ABC's evaluation (``Correspondence/eval.py: nearest_distance_to_mask_contour``, summarised
-in shared/reference/peer-methods.md §1), which the GAT-Grasp paper uses for its Table II:
+DTM follows Robo-ABC's evaluation (its repository's ``Correspondence/eval.py:
+nearest_distance_to_mask_contour``), which the GAT-Grasp paper uses for its Table II:
 
 1. the ground truth is a grayscale heatmap (0–255); a binary part mask is the special case 0/255;
 2. binarise with ``mask > threshold``; when that is empty, use ``mask == mask.max()``;

@@ -3,7 +3,7 @@
 Their ``pred_keypoints_3d`` are MANO joints in metres with the global orientation but no translation, and
 ``pred_cam_t_full`` places them in a virtual camera with a fake focal length (5000 / 256 · max(W, H))
 and the principal point at the image centre, so their depth is not metric for the real camera
-(shared/reference/peer-methods.md §4). We keep what they get right, the 2D keypoints and the hand's
+(WiLoR's public demo code, ``cam_crop_to_full``). We keep what they get right, the 2D keypoints and the hand's
 metric shape, and re-solve where the hand is with the real intrinsics and the depth map
 (:func:`pipeline.hands.lifting.lift_keypoints`).
 

@@ -7,7 +7,7 @@
   an optional "object present" digital input.
 
 The paper's WHEELTEC gripper speaks an unpublished protocol; a DH-style register map is the common
-alternative and the one implemented (shared/reference/robot-and-grasping.md §2).
+alternative and the one implemented (DH-Robotics publish theirs for their AG/PGE grippers).
 """
 
 from __future__ import annotations

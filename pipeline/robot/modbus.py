@@ -6,7 +6,7 @@ A *register bus* is anything with ``read(register, count) -> list[int]`` and ``w
 ``read(n) -> bytes``), :class:`pipeline.robot.xcore.XPanelModbus` (the SR3's flange RS485), or
 :class:`DHRegisterDevice` itself.
 
-DH-style map (shared/reference/robot-and-grasping.md §2.2), 16-bit holding registers:
+DH-style map (as DH-Robotics publish it for their grippers), 16-bit holding registers:
 
 =======  ==================================================================
 0x0100   initialise: write 1 (or 0xA5 for a full calibration)

@@ -1,7 +1,7 @@
 """The Rokae xMate SR3: kinematic numbers, forward kinematics, limit-respecting IK, and a primitive URDF.
 
-Numbers re-authored from the public ``xMateSR3.urdf.xacro`` (RokaeRobot/rokae_ros2, see
-shared/reference/robot-and-grasping.md §1.8); no meshes: every link is a cylinder, the gripper boxes.
+Numbers re-authored from the public ``xMateSR3.urdf.xacro`` (GitHub: RokaeRobot/rokae_ros2);
+no meshes: every link is a cylinder, the gripper boxes.
 
 Frames (all base frame, metres, radians)::
 
