@@ -1,7 +1,7 @@
 """Ingest speed on a full-size HOI4D clip: clips/s and the share of time in decode versus mining.
 
 Generates one 1920×1080, 300-frame clip in the real layout (H.264 mp4, FFV1 16-bit depth, 300 palette
-PNG masks, hand pickles), then times the per-clip job function (:func:`membank.ingest.jobs.process_clip`,
+PNG masks, hand pickles), then times the per-clip job function (:func:`membank.ingest.clip_task.process_clip`,
 which decodes only the frames it needs) next to a baseline reader that decodes every frame of the RGB
 video, the depth video and all masks before mining (what a decode-everything-first loader does).
 
@@ -18,7 +18,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from membank.ingest import jobs
+from membank.ingest import clip_task
 from membank.ingest.contact import MiningOptions
 from membank.ingest.hoi4d import Hoi4dClip, Hoi4dRoots, drawn, writer
 
@@ -60,11 +60,11 @@ def main() -> None:
         reuse = args.keep is not None and (root / CLIP / "action/color.json").is_file()
         write_s = 0.0 if reuse else make_clip(root, args.frames)
         roots = Hoi4dRoots.discover(root)
-        spec = jobs.ClipSpec(CLIP, roots)
-        options = jobs.IngestOptions("bench", MiningOptions())
+        spec = clip_task.ClipSpec(CLIP, roots)
+        options = clip_task.IngestOptions("bench", MiningOptions())
         runs = []
         for _ in range(args.repeats):
-            res = jobs.process_clip(spec, options)
+            res = clip_task.process_clip(spec, options)
             if res.failure:
                 raise SystemExit(f"benchmark clip failed: {res.failure}")
             runs.append(res)

@@ -25,7 +25,7 @@ import time
 from pathlib import Path
 
 from membank.bank import Bank
-from membank.ingest import jobs
+from membank.ingest import clip_task, engines, jobs
 from membank.ingest.hoi4d import Hoi4dRoots, drawn, writer
 
 
@@ -40,12 +40,13 @@ def make_dataset(root: Path, n: int, width: int, frames: int) -> list[str]:
     return clips
 
 
-def run_once(root: Path, bank: Path, engine: jobs.Engine) -> tuple[float, jobs.RunSummary, list[str]]:
+def run_once(root: Path, bank: Path, engine: engines.Engine) -> tuple[float, jobs.RunSummary, list[str]]:
     shutil.rmtree(bank, ignore_errors=True)
     roots = Hoi4dRoots.discover(root)
     clips = jobs.select_clips(roots)
     t0 = time.perf_counter()
-    summary = jobs.run_ingest(bank, roots, clips, jobs.IngestOptions(run_id="bench"), engine=engine, progress=False)
+    options = clip_task.IngestOptions(run_id="bench")
+    summary = jobs.run_ingest(bank, roots, clips, options, engine=engine, progress=False)
     seconds = time.perf_counter() - t0
     ids = sorted(Bank.open(bank).read_triplets(["triplet_id"]).column("triplet_id").to_pylist())
     return seconds, summary, ids
@@ -85,7 +86,7 @@ def main() -> None:
                 startup = time.perf_counter() - t0
             runs = []
             for _ in range(args.repeats):
-                engine = RayEngine(workers=workers) if name == "ray" else jobs.make_engine(workers)
+                engine = RayEngine(workers=workers) if name == "ray" else engines.make_engine(workers)
                 seconds, summary, ids = run_once(root, bank, engine)
                 reference = reference or ids
                 if ids != reference:

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from membank.ingest import jobs
+from membank.ingest import clip_task, jobs
 from membank.ingest.hoi4d.paths import Hoi4dRoots, read_clip_list
 from pipeline.sim.clips import plan_clips, read_truth, render_clip, synth_hoi4d
 
@@ -82,7 +82,7 @@ def main() -> None:
         roots = Hoi4dRoots.discover(root)
         clips = read_clip_list(root / "release.txt")
         _, iwall, _ = _timed(
-            lambda: jobs.run_ingest(bank_dir, roots, clips, jobs.IngestOptions(run_id="bench"), progress=False)
+            lambda: jobs.run_ingest(bank_dir, roots, clips, clip_task.IngestOptions(run_id="bench"), progress=False)
         )
         rows, median, p90, on_part = _score(root, bank_dir)
         print(

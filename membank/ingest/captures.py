@@ -53,8 +53,10 @@ from membank.camera import Intrinsics, valid_depth_mask
 from membank.hand_backends import DetectedHand, load_hand_backend
 from membank.ingest import contact, jobs
 from membank.ingest.contact import MiningOptions, StageError, stage
-from membank.ingest.jobs import ClipResult, Engine, RunSummary
+from membank.ingest.engines import Engine
+from membank.ingest.jobs import RunSummary
 from membank.ingest.lifting import lift_keypoints
+from membank.ingest.results import ClipResult
 from membank.keypoints_file import read_keypoints_file
 from membank.rgbd_files import CaptureError, load_color, load_depth, load_intrinsics
 from membank.segment import mask_in_front_of_plane
@@ -341,7 +343,7 @@ def mine_capture(spec: CaptureSpec, options: CaptureOptions) -> dict:
 
 def process_capture(spec: CaptureSpec, options: CaptureOptions) -> ClipResult:
     """Mine one capture; every error becomes ``failure = {clip, stage, error}`` (as
-    :func:`membank.ingest.jobs.process_clip`). Pure: reads files, writes none."""
+    :func:`membank.ingest.clip_task.process_clip`). Pure: reads files, writes none."""
     t0 = time.perf_counter()
     try:
         row = mine_capture(spec, options)

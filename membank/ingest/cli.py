@@ -107,12 +107,12 @@ def ingest_hoi4d(
     failure record in BANK/runs/<run-id>/failures.jsonl and the exit code is 1 when any clip failed.
     """
     from membank import storage
-    from membank.ingest import jobs
+    from membank.ingest import clip_task, engines, jobs
     from membank.ingest.contact import MiningOptions
     from membank.ingest.remote import discover_roots
 
-    if engine not in jobs.ENGINES:
-        typer.echo(f"error: --engine must be one of {', '.join(jobs.ENGINES)}, not {engine!r}", err=True)
+    if engine not in engines.ENGINES:
+        typer.echo(f"error: --engine must be one of {', '.join(engines.ENGINES)}, not {engine!r}", err=True)
         raise typer.Exit(2)
     if engine != "ray" and address is not None:
         typer.echo("error: --address needs --engine ray", err=True)
@@ -140,7 +140,7 @@ def ingest_hoi4d(
         key = "\x1f".join([root_key, str(clips.resolve() if clips else ""), ",".join(sorted(cats)),
                            str(limit)])
         run_id = f"hoi4d-{hashlib.sha1(key.encode()).hexdigest()[:10]}"
-    options = jobs.IngestOptions(
+    options = clip_task.IngestOptions(
         run_id=run_id,
         mining=MiningOptions(crop_size=crop_size, num_contact_points=contact_points, mano_dir=mano,
                              source_surface=source_surface),
@@ -150,7 +150,7 @@ def ingest_hoi4d(
     if workers is None:
         workers = 0 if engine == "ray" else os.cpu_count() or 1
     try:
-        job_engine = jobs.make_engine(workers, engine=engine, address=address, retries=retries)
+        job_engine = engines.make_engine(workers, engine=engine, address=address, retries=retries)
     except (ImportError, ConnectionError, ValueError, RuntimeError) as exc:
         typer.echo(f"error: --engine {engine}: {exc}", err=True)
         raise typer.Exit(2) from None
@@ -216,7 +216,7 @@ def ingest_captures(
 
     Each gets a failure record naming the file and the problem in BANK/runs/<run-id>/failures.jsonl.
     """
-    from membank.ingest import captures, jobs
+    from membank.ingest import captures, engines, jobs
 
     try:
         specs = captures.find_captures(root)
@@ -245,7 +245,7 @@ def ingest_captures(
         hands=hands, hand_depth_margin=hand_depth_margin, object_extent=object_extent, source=source,
     )
     bank_loc, run_loc = _run_location(out, run_id, resume)
-    engine = jobs.make_engine(workers if workers is not None else os.cpu_count() or 1, retries=retries)
+    engine = engines.make_engine(workers if workers is not None else os.cpu_count() or 1, retries=retries)
     typer.echo(f"ingesting {len(specs)} captures into {bank_loc} (run {run_id}, "
                f"{getattr(engine, 'workers', 1)} workers)", err=True)
     summary = captures.run_captures(bank_loc, specs, options, engine=engine, progress=progress,

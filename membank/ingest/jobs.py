@@ -1,9 +1,9 @@
 """Clip → triplets job runner: parallel, resumable, with a progress bar, a failure log and a summary.
 
-The unit of work is :func:`process_clip`, a pure, picklable function of ``(ClipSpec, IngestOptions)``
-that returns a :class:`ClipResult` (a triplet table or a failure record, never an exception), so any
-engine can run it: :class:`SerialEngine` (in-process), :class:`ProcessPoolEngine` (local processes, the
-default), or a distributed engine implementing :class:`Engine`.
+The unit of work is a pure, picklable function that returns a :class:`~membank.ingest.results.ClipResult`
+(a triplet table or a failure record, never an exception): for HOI4D clips
+:func:`membank.ingest.clip_task.clip_processor`'s, for capture folders
+:func:`membank.ingest.captures.process_capture`. Any engine of :mod:`membank.ingest.engines` runs it.
 
 Run state lives in ``BANK/runs/<run-id>/``::
 
@@ -25,22 +25,21 @@ import datetime as dt
 import json
 import os
 import time
-import traceback
-from collections.abc import Callable, Iterable, Iterator, Sequence
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
-from dataclasses import asdict, dataclass, field
-from functools import partial
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Protocol, TypeVar
+from typing import TypeVar
 
 import pyarrow as pa
 
 from membank import storage
 from membank.bank import Bank
-from membank.ingest.contact import MiningOptions, StageError, mine_clip
-from membank.ingest.hoi4d import Hoi4dClip, Hoi4dRoots
+from membank.ingest.clip_task import ClipSpec, IngestOptions, clip_processor
+from membank.ingest.engines import Engine, make_engine
+from membank.ingest.hoi4d import Hoi4dRoots
 from membank.ingest.hoi4d.paths import ClipId
-from membank.ingest.remote import RemoteRoots, process_remote_clip
+from membank.ingest.remote import RemoteRoots
+from membank.ingest.results import WORKER_STAGE, ClipResult
 from membank.storage import Location
 
 CONFIG_FILE = "config.json"
@@ -48,193 +47,10 @@ DONE_FILE = "done.jsonl"
 FAILURES_FILE = "failures.jsonl"
 WARNINGS_FILE = "warnings.jsonl"
 SUMMARY_FILE = "summary.json"
-WORKER_STAGE = "worker"  # failure stage of a clip whose worker process died (distributed engines)
 
 T = TypeVar("T")
-R = TypeVar("R")
 
 
-@dataclass(frozen=True)
-class ClipSpec:
-    """Where one clip is: its id and the dataset roots (local, or on remote storage: :mod:`membank.ingest.remote`)."""
-
-    clip: str
-    roots: Hoi4dRoots | RemoteRoots
-    source: str = "hoi4d"
-
-
-@dataclass(frozen=True)
-class IngestOptions:
-    """Options of one ingest run (picklable; shipped to workers)."""
-
-    run_id: str
-    mining: MiningOptions = field(default_factory=MiningOptions)
-    shift_raw_masks: bool = True
-
-
-@dataclass
-class ClipResult:
-    """What processing one clip gave: a table of triplets (maybe empty) or a failure."""
-
-    clip: str
-    table: pa.Table | None
-    failure: dict | None
-    warnings: list[str]
-    seconds: float
-    io_seconds: float
-
-    @property
-    def status(self) -> str:
-        if self.failure is not None:
-            return "failed"
-        return "ok" if self.table is not None and self.table.num_rows else "empty"
-
-
-def process_clip(spec: ClipSpec, options: IngestOptions) -> ClipResult:
-    """Mine one clip; every error becomes ``failure = {clip, stage, error}``. Pure: reads files, writes none."""
-    from membank import schema
-
-    if isinstance(spec.roots, RemoteRoots):  # fetch the clip to local scratch, then come back here
-        return process_remote_clip(spec, options)
-    t0 = time.perf_counter()
-    clip = None
-    try:
-        try:
-            clip = Hoi4dClip(spec.roots, ClipId.parse(spec.clip), shift_raw_masks=options.shift_raw_masks)
-        except ValueError as exc:
-            raise StageError("open", str(exc)) from exc
-        mined = mine_clip(clip, options.mining, source=spec.source, run_id=options.run_id)
-        try:
-            table = schema.rows_to_table(mined.rows) if mined.rows else None
-        except ValueError as exc:
-            raise StageError("validate", str(exc)) from exc
-        return ClipResult(spec.clip, table, None, mined.warnings, time.perf_counter() - t0,
-                          clip.io_seconds)
-    except StageError as exc:
-        failure = {"clip": spec.clip, "stage": exc.stage, "error": exc.message}
-    except Exception as exc:  # a bug or an unforeseen file problem must not stop the job
-        failure = {"clip": spec.clip, "stage": "internal", "error": f"{type(exc).__name__}: {exc}",
-                   "traceback": traceback.format_exc(limit=8)}
-    return ClipResult(spec.clip, None, failure, [], time.perf_counter() - t0, clip.io_seconds if clip else 0.0)
-
-
-# ---------------------------------------------------------------------- engines
-class Engine(Protocol):
-    """Runs ``fn`` over ``items`` and yields results as they finish (any order)."""
-
-    def map_unordered(self, fn: Callable[[T], R], items: Sequence[T]) -> Iterator[R]: ...
-
-    def close(self) -> None: ...
-
-
-class SerialEngine:
-    """In this process, one item after another (debugging, tests, ``--workers 1``)."""
-
-    def map_unordered(self, fn: Callable[[T], R], items: Sequence[T]) -> Iterator[R]:
-        for item in items:
-            yield fn(item)
-
-    def close(self) -> None:
-        pass
-
-
-class ProcessPoolEngine:
-    """Local worker processes (forkserver: workers start clean, without the parent's threads).
-
-    A worker that dies (OOM killer, a segfault in a decoder) breaks the whole pool; the pool is then
-    rebuilt and each clip that was in flight is rerun alone in a pool of its own (up to ``retries`` times),
-    so only the clip that kills its worker becomes a failure record, with stage ``worker`` (not marked
-    done, so a resumed run retries it).
-    """
-
-    def __init__(self, workers: int, retries: int = 1) -> None:
-        self.workers = max(1, workers)
-        self.retries = retries
-        self._pool = self._new_pool()
-
-    def _new_pool(self) -> ProcessPoolExecutor:
-        import multiprocessing as mp
-
-        return ProcessPoolExecutor(self.workers, mp_context=mp.get_context("forkserver"))
-
-    def map_unordered(self, fn: Callable[[T], R], items: Sequence[T]) -> Iterator[R]:
-        from concurrent.futures.process import BrokenProcessPool
-
-        from membank.ingest.ray_engine import worker_crash_result
-
-        pending: dict[Future, T] = {}
-        queue = iter(items)
-
-        def refill() -> None:
-            # a bounded number in flight, so results stream back and memory stays flat
-            while len(pending) < 2 * self.workers:
-                nxt = next(queue, None)
-                if nxt is None:
-                    return
-                pending[self._pool.submit(fn, nxt)] = nxt
-
-        refill()
-        while pending:
-            done, _ = wait(pending, return_when=FIRST_COMPLETED)
-            broken = False
-            for fut in done:
-                item = pending.pop(fut)
-                try:
-                    result = fut.result()
-                except BrokenProcessPool:
-                    broken = True
-                    pending[fut] = item
-                    continue
-                yield result
-            if broken:
-                # every future of a broken pool fails: rebuild it, and rerun each clip that was in flight
-                # alone, so only the one that kills its worker is charged
-                in_flight = list(pending.items())
-                pending.clear()
-                self._pool.shutdown(wait=False, cancel_futures=True)
-                self._pool = self._new_pool()
-                for fut, item in in_flight:
-                    if fut.done() and not fut.cancelled() and fut.exception() is None:
-                        yield fut.result()
-                    else:
-                        yield self._run_alone(fn, item, worker_crash_result)
-            refill()
-
-    def _run_alone(self, fn: Callable[[T], R], item: T, on_crash: Callable) -> R:
-        """``fn(item)`` in a one-worker pool of its own, up to ``retries`` times; then ``on_crash``'s record."""
-        import multiprocessing as mp
-        from concurrent.futures.process import BrokenProcessPool
-
-        error: BaseException = BrokenProcessPool("worker died")
-        for _ in range(self.retries):
-            with ProcessPoolExecutor(1, mp_context=mp.get_context("forkserver")) as solo:
-                try:
-                    return solo.submit(fn, item).result()
-                except BrokenProcessPool as exc:
-                    error = exc
-        return on_crash(item, error, self.retries + 1)
-
-    def close(self) -> None:
-        self._pool.shutdown(wait=False, cancel_futures=True)
-
-
-ENGINES = ("local", "ray")
-
-
-def make_engine(workers: int, engine: str = "local", address: str | None = None, retries: int = 3) -> Engine:
-    """``local``: in this process for 1 worker, else a process pool. ``ray``: Ray tasks on the cluster at
-    ``address`` (None: a local one with ``workers`` CPUs), rerunning a clip whose worker died ``retries`` times
-    (:mod:`membank.ingest.ray_engine`)."""
-    if engine == "ray":
-        from membank.ingest.ray_engine import RayEngine
-
-        return RayEngine(workers=workers if workers >= 1 else None, address=address, retries=retries)
-    if engine != "local":
-        raise ValueError(f"unknown engine {engine!r}; choose one of {', '.join(ENGINES)}")
-    return SerialEngine() if workers <= 1 else ProcessPoolEngine(workers, retries=retries)
-
-
-# ---------------------------------------------------------------------- runs
 @dataclass
 class RunSummary:
     run_id: str
@@ -261,7 +77,7 @@ class RunSummary:
 
 
 def select_clips(
-    roots: Hoi4dRoots,
+    roots: Hoi4dRoots | RemoteRoots,
     clips_file: str | os.PathLike | None = None,
     categories: Iterable[str] | None = None,
     limit: int | None = None,
@@ -282,7 +98,7 @@ def select_clips(
 
 def run_ingest(
     bank_path: str | os.PathLike,
-    roots: Hoi4dRoots,
+    roots: Hoi4dRoots | RemoteRoots,
     clips: Sequence[ClipId],
     options: IngestOptions,
     workers: int = 1,
@@ -295,7 +111,7 @@ def run_ingest(
     """Process ``clips`` into the bank at ``bank_path`` (created if missing), resuming ``options.run_id``."""
     return run_jobs(
         bank_path, options.run_id, [ClipSpec(str(c), roots, source) for c in clips],
-        partial(process_clip, options=options), lambda spec: spec.clip,
+        clip_processor(roots, options), lambda spec: spec.clip,
         config={"roots": roots.describe(), "mining": _jsonable(asdict(options.mining)), **(config or {})},
         workers=workers, engine=engine, flush_rows=flush_rows, progress=progress,
     )
@@ -314,7 +130,7 @@ def run_jobs(
     progress: bool = True,
     unit: str = "clip",
 ) -> RunSummary:
-    """Run ``process`` (picklable; never raises, see :func:`process_clip`) over ``items`` into the bank at
+    """Run ``process`` (picklable; never raises, see :mod:`membank.ingest.clip_task`) over ``items`` into the bank at
     ``bank_path`` (created if missing) as run ``run_id``: items whose ``name`` that run already finished are
     skipped, rows are appended in shards of ``flush_rows``, failures and warnings logged (module docstring).
     Any unit of work (an HOI4D clip, a capture folder) runs through here."""

@@ -1,7 +1,7 @@
 """The ``ray`` ingest engine: the same per-clip function as the local pool, as Ray tasks on a cluster.
 
-:class:`RayEngine` implements :class:`membank.ingest.jobs.Engine`. Each clip is one Ray task running
-:func:`membank.ingest.jobs.process_clip` (pure: it reads the dataset, writes nothing); its result (the
+:class:`RayEngine` implements :class:`membank.ingest.engines.Engine`. Each clip is one Ray task running
+the per-clip function of :mod:`membank.ingest.clip_task` (pure: it reads the dataset, writes nothing); its result (the
 clip's triplet table or failure record) comes back through Ray's object store and the driver — the
 process that runs ``membank ingest`` — commits it with the same code as the local engine: bank append
 (atomic shard, dedupe by triplet_id), then ``done.jsonl``. So the bank, the failure records, the summary
@@ -15,7 +15,7 @@ Failures:
   the bank, because only the driver writes; a retry that produces rows the bank already has (it cannot,
   but a resumed run can) is deduplicated by triplet_id;
 - after ``retries`` more deaths the clip becomes a failure record with stage ``worker``
-  (:data:`membank.ingest.jobs.WORKER_STAGE`) and the job goes on; such a clip is not marked done, so
+  (:data:`membank.ingest.results.WORKER_STAGE`) and the job goes on; such a clip is not marked done, so
   resuming the run retries it.
 
 Why a worker hands back a result object instead of writing a shard file for the driver to commit: the
@@ -32,6 +32,8 @@ import contextlib
 import os
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any, TypeVar
+
+from membank.ingest.results import worker_crash_result
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -69,17 +71,6 @@ def _check_reachable(address: str, timeout: float = 5.0) -> None:
         socket.create_connection((host.strip("[]"), int(port)), timeout=timeout).close()
     except OSError as exc:
         raise ConnectionError(f"cannot reach the Ray cluster at {address!r}: {exc}") from exc
-
-
-def worker_crash_result(item: Any, error: BaseException, attempts: int) -> Any:
-    """The failure record for a clip whose worker died on every attempt (same shape as ``process_clip``'s)."""
-    from membank.ingest.jobs import WORKER_STAGE, ClipResult
-
-    name = getattr(item, "clip", None)  # every unit of work names itself so (a clip's or a capture's spec)
-    if not isinstance(name, str):
-        raise error
-    message = f"worker died on all {attempts} attempt(s): {type(error).__name__}: {str(error).splitlines()[0]}"
-    return ClipResult(name, None, {"clip": name, "stage": WORKER_STAGE, "error": message}, [], 0.0, 0.0)
 
 
 class RayEngine:

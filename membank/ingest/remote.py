@@ -8,8 +8,8 @@ with the same :class:`~membank.ingest.hoi4d.Hoi4dClip` as a local clip, and dele
 the remote folders the same way :meth:`Hoi4dRoots.find_clips` globs local ones.
 
 :func:`discover_roots` picks: local paths and ``file://`` URIs give the ordinary :class:`Hoi4dRoots` (read
-in place, no copy); anything else gives :class:`RemoteRoots`, which :func:`membank.ingest.jobs.process_clip`
-hands to :func:`process_remote_clip`.
+in place, no copy); anything else gives :class:`RemoteRoots`, whose clips
+:func:`membank.ingest.clip_task.process_remote_clip` fetches and mines.
 """
 
 from __future__ import annotations
@@ -18,9 +18,8 @@ import contextlib
 import os
 import shutil
 import tempfile
-import time
 from collections.abc import Iterator
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import pyarrow.fs as pafs
@@ -146,32 +145,3 @@ def discover_roots(
     if base.is_local and all(loc.is_local for loc in given.values()):
         return Hoi4dRoots.discover(base.local_path(), **{k: v.local_path() for k, v in given.items()})
     return RemoteRoots.discover(base, **given)
-
-
-def process_remote_clip(spec, options):
-    """:func:`membank.ingest.jobs.process_clip` for a clip under :class:`RemoteRoots`: fetch, process, delete.
-
-    A clip that cannot be fetched is a failure record with stage ``fetch``; messages of other failures name
-    the remote files, not the scratch copy."""
-    from membank.ingest.jobs import ClipResult, process_clip
-
-    t0 = time.perf_counter()
-    try:
-        with spec.roots.fetched(ClipId.parse(spec.clip)) as (local_roots, names):
-            fetch_seconds = time.perf_counter() - t0
-            result = process_clip(replace(spec, roots=local_roots), options)
-    except (OSError, ValueError) as exc:
-        failure = {"clip": spec.clip, "stage": "fetch", "error": f"{type(exc).__name__}: {exc}"}
-        return ClipResult(spec.clip, None, failure, [], time.perf_counter() - t0, time.perf_counter() - t0)
-    if result.failure is not None:
-        result.failure = {**result.failure, "error": _rename(result.failure.get("error", ""), names)}
-    result.warnings = [_rename(w, names) for w in result.warnings]
-    result.seconds = time.perf_counter() - t0
-    result.io_seconds += fetch_seconds
-    return result
-
-
-def _rename(text: str, names: dict[str, str]) -> str:
-    for local_prefix, remote in names.items():
-        text = text.replace(local_prefix, remote)
-    return text

@@ -9,7 +9,7 @@ import pyarrow as pa
 
 from membank import storage
 from membank.bank import Bank
-from membank.ingest import jobs
+from membank.ingest import clip_task, engines, jobs
 from membank.ingest.hoi4d import Hoi4dRoots, drawn, writer
 
 RUN_ID = "dist-test"
@@ -37,8 +37,8 @@ def write_dataset(root: Path) -> Path:
 def ingest(root, bank, engine: str = "local", workers: int = 2, run_id: str = RUN_ID, **kwargs) -> jobs.RunSummary:
     roots = Hoi4dRoots.discover(root)
     clips = jobs.select_clips(roots)
-    eng = kwargs.pop("engine_object", None) or jobs.make_engine(workers, engine=engine, **kwargs)
-    return jobs.run_ingest(bank, roots, clips, jobs.IngestOptions(run_id=run_id), engine=eng, progress=False)
+    eng = kwargs.pop("engine_object", None) or engines.make_engine(workers, engine=engine, **kwargs)
+    return jobs.run_ingest(bank, roots, clips, clip_task.IngestOptions(run_id=run_id), engine=eng, progress=False)
 
 
 def bank_rows(bank) -> pa.Table:

@@ -4,7 +4,7 @@ import pytest
 from distributed_clips import BAD_CLIP, CLIPS, RUN_ID, assert_same_bank, bank_rows, failures, ingest
 from ray_faults import FaultyRayEngine
 
-from membank.ingest import jobs
+from membank.ingest import engines, jobs
 
 
 def test_ray_engine_makes_the_same_bank_as_the_local_engine(ray_cluster, dataset, reference_bank, tmp_path):
@@ -61,7 +61,7 @@ def test_a_clip_whose_worker_always_dies_is_a_failure_and_resumes(ray_cluster, d
 
 def test_bad_engine_options():
     with pytest.raises(ValueError, match="engine"):
-        jobs.make_engine(2, engine="spark")
+        engines.make_engine(2, engine="spark")
     from membank.ingest.ray_engine import RayEngine
 
     with pytest.raises(ValueError, match="retries"):

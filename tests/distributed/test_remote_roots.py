@@ -2,7 +2,7 @@ import pyarrow.fs as pafs
 import pytest
 from distributed_clips import BAD_CLIP, CLIPS, RUN_ID, assert_same_bank, failures
 
-from membank.ingest import jobs
+from membank.ingest import clip_task, engines, jobs
 from membank.ingest.hoi4d import Hoi4dRoots
 from membank.ingest.remote import RemoteRoots, discover_roots
 from membank.storage import Location
@@ -35,8 +35,8 @@ def test_a_dataset_on_a_non_local_filesystem_gives_the_same_bank(engine, workers
     clips = jobs.select_clips(roots)
     assert sorted(str(c) for c in clips) == sorted([c for c, _ in CLIPS] + [BAD_CLIP])
     bank = tmp_path / "bank"
-    summary = jobs.run_ingest(bank, roots, clips, jobs.IngestOptions(run_id=RUN_ID),
-                              engine=jobs.make_engine(workers, engine=engine), progress=False)
+    summary = jobs.run_ingest(bank, roots, clips, clip_task.IngestOptions(run_id=RUN_ID),
+                              engine=engines.make_engine(workers, engine=engine), progress=False)
     assert summary.clips_ok == len(CLIPS) and summary.io_seconds > 0
     assert_same_bank(bank, reference_bank)
     [(clip, stage, error)] = failures(bank)

@@ -12,7 +12,7 @@ from typer.testing import CliRunner
 from membank import hand, hand_backends, viz
 from membank.bank import Bank
 from membank.cli import _register_plugins, app
-from membank.ingest import captures, jobs
+from membank.ingest import captures, engines, jobs
 from membank.ingest.contact import MiningOptions, frame_points, mine_clip
 from membank.ingest.hoi4d import Hoi4dClip, Hoi4dRoots
 from pipeline.sim.clips import write_synthetic_clip
@@ -132,8 +132,8 @@ def test_cli_ingests_good_captures_records_each_bad_one_and_resumes(clips, tmp_p
 
 def test_cli_runs_as_many_workers_as_asked(clips, tmp_path, monkeypatch):
     asked = []
-    real = jobs.make_engine
-    monkeypatch.setattr(jobs, "make_engine", lambda workers, **kw: asked.append(workers) or real(1, **kw))
+    real = engines.make_engine
+    monkeypatch.setattr(engines, "make_engine", lambda workers, **kw: asked.append(workers) or real(1, **kw))
     write_capture(tmp_path / "captures" / "c0", clips[0])
     for j in (3, 1):
         _cli("ingest", "captures", tmp_path / "captures", "--out", tmp_path / f"bank{j}", "--hands", "keypoints-file",

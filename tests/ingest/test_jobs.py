@@ -14,7 +14,7 @@ import pytest
 from ingest_clips import CLIP, membank, write_drawn
 
 from membank.bank import Bank
-from membank.ingest import jobs
+from membank.ingest import clip_task, jobs, results
 from membank.ingest.contact import MiningOptions
 from membank.ingest.hoi4d import Hoi4dRoots
 
@@ -133,7 +133,7 @@ def test_process_pool_matches_serial(tmp_path):
     _dataset(root)
     roots = Hoi4dRoots.discover(root)
     clips = jobs.select_clips(roots)
-    opts = jobs.IngestOptions("r", MiningOptions(crop_size=64))
+    opts = clip_task.IngestOptions("r", MiningOptions(crop_size=64))
     s1 = jobs.run_ingest(tmp_path / "b1", roots, clips, opts, workers=1, progress=False)
     s2 = jobs.run_ingest(tmp_path / "b2", roots, clips, opts, workers=2, progress=False)
     assert s1.clips_ok == s2.clips_ok == 3
@@ -187,7 +187,8 @@ def test_killed_mid_run_then_rerun_gives_exactly_the_uninterrupted_triplets(tmp_
 def test_a_dying_worker_costs_only_its_clip():
     from ingest_clips import die_on_item
 
-    from membank.ingest.jobs import ClipSpec, ProcessPoolEngine
+    from membank.ingest.clip_task import ClipSpec
+    from membank.ingest.engines import ProcessPoolEngine
 
     items = [ClipSpec(f"c{i}", None) for i in range(3)]
     engine = ProcessPoolEngine(2, retries=1)
@@ -199,7 +200,7 @@ def test_a_dying_worker_costs_only_its_clip():
     ok = sorted(r for r in out if isinstance(r, str))
     failed = [r for r in out if not isinstance(r, str)]
     assert ok == ["c0", "c1", "c2"]
-    assert [(f.clip, f.failure["stage"]) for f in failed] == [("die", jobs.WORKER_STAGE)]
+    assert [(f.clip, f.failure["stage"]) for f in failed] == [("die", results.WORKER_STAGE)]
     assert die_on_item  # imported so forkserver workers can resolve the module
 
 
