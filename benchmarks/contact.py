@@ -2,7 +2,7 @@
 
 Synthetic-world episodes (pipeline.sim: a rendered table scene, simulated pointing and grasp gestures with
 their default noise) of the tasks the generated bank covers; the bank holds ``--per-entry`` triplets per
-(category, part, grasp type) of tests/runtime/runtime_fixtures.BANK_ENTRIES, rendered from other instances.
+(category, part, grasp type) of pipeline.testing.runtime_data.BANK_ENTRIES, rendered from other instances.
 A contact counts when it lies on the intended part's pixels. Also prints the median seconds per stage.
 
     python benchmarks/contact.py [--episodes 8] [--per-entry 4] [--backend offline] [--scene clutter]
@@ -12,18 +12,14 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import sys
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "runtime"))
-
-from runtime_fixtures import BANK_ENTRIES, build_bank  # noqa: E402
-
-from pipeline.decide import DecideConfig, decide  # noqa: E402
-from pipeline.pointing import PointingError  # noqa: E402
+from pipeline.decide import DecideConfig, decide
+from pipeline.pointing import PointingError
+from pipeline.testing.runtime_data import BANK_ENTRIES, build_bank
 
 
 def main() -> None:

@@ -15,20 +15,16 @@ Run: .venv/bin/python benchmarks/curate_dedupe.py [--sizes 1000,4000]
 from __future__ import annotations
 
 import argparse
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "curate"))
-
-from curate_rows import hand_keypoints, make_row  # noqa: E402
-from scipy.spatial.transform import Rotation  # noqa: E402
-
-from membank import curate, hand, schema  # noqa: E402
-from membank.bank import Bank  # noqa: E402
+from membank import curate, hand, schema
+from membank.bank import Bank
+from membank.testing import hand_keypoints, make_row
 
 
 def varied_hand(rng: np.random.Generator) -> np.ndarray:

@@ -2,7 +2,7 @@
 
 The baseline is what the paper calls the traditional approach: one least-squares line through the wrist
 and the index finger's keypoints as given, no outlier removal. Scenes are the analytic plane + boxes of
-tests/pointing (exact depth), hands either a straight generated finger or the synthetic world's
+pipeline.testing.pointing_scenes (exact depth), hands either a straight generated finger or the synthetic world's
 parametric ``pointing`` hand (pipeline.sim.hand_model) aimed at a surface point from 0.3 m.
 
 Run: .venv/bin/python benchmarks/pointing_accuracy.py [--trials 40]
@@ -11,18 +11,12 @@ Run: .venv/bin/python benchmarks/pointing_accuracy.py [--trials 40]
 from __future__ import annotations
 
 import argparse
-import sys
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "pointing"))
-
-from pointing_scenes import INTRINSICS, Scene, observation, pointing_hand, true_hit  # noqa: E402
-
-from membank.hand import INDEX_MCP, INDEX_TIP, WRIST  # noqa: E402
-from pipeline.observation import HandPose  # noqa: E402
-from pipeline.pointing import (  # noqa: E402
+from membank.hand import INDEX_MCP, INDEX_TIP, WRIST
+from pipeline.observation import HandPose
+from pipeline.pointing import (
     POINTING_JOINTS,
     PointingConfig,
     PointingError,
@@ -30,6 +24,7 @@ from pipeline.pointing import (  # noqa: E402
     intersect_depth,
     locate_target,
 )
+from pipeline.testing.pointing_scenes import INTRINSICS, Scene, observation, pointing_hand, true_hit
 
 SCENE = Scene(boxes=[(np.array([-0.05, 0.05, 0.65]), np.array([0.05, 0.2, 0.75])),
                      (np.array([-0.25, 0.10, 0.70]), np.array([-0.15, 0.22, 0.80]))])

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -34,12 +33,9 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "runtime"))
-
-from runtime_fixtures import random_hands  # noqa: E402
-
-from membank.hand import canonicalize_batch, mirror  # noqa: E402
-from pipeline.retrieval import GestureIndex  # noqa: E402
+from membank.hand import canonicalize_batch, mirror
+from pipeline.retrieval import GestureIndex
+from pipeline.testing.runtime_data import random_hands
 
 CHUNK = 100_000
 K = 5

@@ -15,18 +15,13 @@
 from __future__ import annotations
 
 import argparse
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "runtime"))
-
-from runtime_fixtures import inside_points, sim_view, similarity_pair  # noqa: E402
-
-from pipeline.features import ImageView, load_matcher  # noqa: E402
-from pipeline.transfer import transfer_points  # noqa: E402
+from pipeline.features import ImageView, load_matcher
+from pipeline.testing.runtime_data import inside_points, sim_view, similarity_pair
+from pipeline.transfer import transfer_points
 
 SIM_CASES = (("mug", "handle"), ("kettle", "handle"), ("hammer", "handle"), ("pan", "handle"),
              ("bucket", "handle"), ("knife", "handle"), ("screwdriver", "handle"), ("bottle", "cap"))

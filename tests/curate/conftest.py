@@ -1,17 +1,10 @@
 """Fixtures for the curation/viz/export tests: small generated banks (no ingest, no downloads)."""
 
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 
-# pytest runs in importlib mode: make this folder's helper module importable.
-sys.path.insert(0, str(Path(__file__).parent))
-
-from curate_rows import make_bank, make_row  # noqa: E402
-
-from membank.bank import Bank  # noqa: E402
+from membank.bank import Bank
+from membank.testing import make_bank, make_row
 
 
 @pytest.fixture

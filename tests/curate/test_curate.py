@@ -4,10 +4,10 @@ import textwrap
 
 import numpy as np
 import pytest
-from curate_rows import make_bank, make_row
 
 from membank import curate, schema
 from membank.bank import Bank
+from membank.testing import make_bank, make_row
 
 
 def _bank_ids(bank: Bank) -> set[str]:
@@ -188,7 +188,7 @@ def test_assign_splits_hits_ratios_with_many_groups():
 
 
 def test_outliers_find_each_planted_problem(tmp_path, rng):
-    from curate_rows import hand_keypoints
+    from membank.testing import hand_keypoints
 
     rows = [make_row(rng, i) for i in range(5)]
     tiny = make_row(rng, 10, size=20)

@@ -1,10 +1,10 @@
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-from curate_rows import make_bank, make_row
 
 from membank import curate, export, schema
 from membank.bank import Bank
+from membank.testing import make_bank, make_row
 
 
 def _sorted_rows(table):

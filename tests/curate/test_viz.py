@@ -4,10 +4,10 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow.compute as pc
-from curate_rows import make_bank, make_row
 from rerun.chunk import RrdReader
 
 from membank import curate, viz
+from membank.testing import make_bank, make_row
 
 
 def _entity_steps(path) -> dict[str, set[int]]:

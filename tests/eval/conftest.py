@@ -9,7 +9,7 @@ import pytest
 
 @pytest.fixture(scope="session")
 def tiny_bank(tmp_path_factory) -> Path:
-    pytest.importorskip("pipeline.sim.clips")
+    pytest.importorskip("pybullet")
     from pipeline.sim.clips import synth_hoi4d
 
     root = tmp_path_factory.mktemp("episodes")

@@ -4,7 +4,6 @@ import numpy as np
 import pytest
 
 pytest.importorskip("pybullet")
-pytest.importorskip("pipeline.sim.objects")
 
 from pipeline.eval.scenes import SceneConfig, build_scene, rebuild_scene  # noqa: E402
 from pipeline.eval.tasks import load_tasks  # noqa: E402

@@ -4,14 +4,13 @@ import numpy as np
 import pytest
 
 from pipeline.eval.tasks import TASKS_CSV, Task, intended_rotation, load_tasks
+from pipeline.sim import catalog, hand_model
 
 
 def test_table_loads_and_matches_the_world():
     tasks = load_tasks()
     assert "mug.handle" in tasks and tasks["mug.handle"].part == "handle"
     assert {t.split for t in tasks.values()} == {"seen", "unseen"}
-    catalog = pytest.importorskip("pipeline.sim.catalog")
-    hand_model = pytest.importorskip("pipeline.sim.hand_model")
     for t in tasks.values():
         info = catalog.category(t.category)
         info.part(t.part)  # raises when the part does not exist

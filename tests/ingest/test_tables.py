@@ -1,6 +1,7 @@
-import csv
+import hashlib
 import subprocess
 import sys
+from importlib.resources import files
 from pathlib import Path
 
 import pytest
@@ -8,17 +9,18 @@ import pytest
 from membank.ingest.hoi4d import definitions
 from membank.ingest.hoi4d.paths import ClipId, read_clip_list
 
-OFFICIAL = Path("/work/shared/data/hoi4d-official")
-needs_official = pytest.mark.skipif(not OFFICIAL.is_dir(), reason="official HOI4D tables not on this machine")
+# SHA-256 of the official tables, definitions/ of github.com/leolyliu/HOI4D-Instructions at commit 15478666
+# (the package ships them unchanged: membank/ingest/hoi4d/tables/README.md).
+OFFICIAL_SHA256 = {
+    "motion_segmentation_label.csv": "852a6b3cfd2b0241d7d69715fc1a5926c4ae1bb6dcd8c769315d7469d47af185",
+    "task_definitions.csv": "8e01b3977f68306897b56f0912639119e79516ce6efcb41695edbdfa19c4f159",
+}
 
 
-@needs_official
-@pytest.mark.parametrize("name", ["motion_segmentation_label.csv", "task_definitions.csv"])
-def test_shipped_tables_equal_the_official_files(name):
-    from importlib.resources import files
-
-    shipped = (files(definitions.TABLES_PACKAGE) / name).read_text()
-    assert list(csv.reader(shipped.splitlines())) == list(csv.reader((OFFICIAL / name).read_text().splitlines()))
+@pytest.mark.parametrize("name", sorted(OFFICIAL_SHA256))
+def test_shipped_tables_are_the_official_files(name):
+    shipped = (files(definitions.TABLES_PACKAGE) / name).read_bytes()
+    assert hashlib.sha256(shipped).hexdigest() == OFFICIAL_SHA256[name]
 
 
 def test_categories_and_labels():
@@ -45,15 +47,12 @@ def test_installed_package_finds_its_tables(tmp_path):
     assert out.stdout.split() == ["20", "Chair"]
 
 
-@needs_official
-def test_release_list_with_crlf_and_test_list_with_duplicates():
-    assert b"\r\n" in (OFFICIAL / "release.txt").read_bytes()
-    release = read_clip_list(OFFICIAL / "release.txt")
-    assert len(release) == 2971
-    assert all(c.category_id in definitions.categories() for c in release)
-    test = read_clip_list(OFFICIAL / "testset.txt")
-    raw = [ln.strip() for ln in (OFFICIAL / "testset.txt").read_text().splitlines() if ln.strip()]
-    assert len(test) == len(set(raw)) < len(raw)
+def test_clip_lists_with_crlf_and_duplicates(tmp_path):
+    """The official release.txt ends its lines with CRLF, and testset.txt lists some clips twice."""
+    clips = ["ZY20210800001/H1/C1/N19/S100/s02/T1", "ZY20210800004/H4/C13/N62/S394/s05/T4"]
+    listing = tmp_path / "testset.txt"
+    listing.write_bytes("\r\n".join([clips[0], clips[1], clips[0], ""]).encode())
+    assert [str(c) for c in read_clip_list(listing)] == clips
 
 
 def test_clip_id_parsing(tmp_path):

@@ -4,7 +4,6 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from pointing_scenes import INTRINSICS, Scene, finger_spheres, pointing_hand, render_depth
 from scipy.spatial.transform import Rotation
 
 from membank.camera import Intrinsics
@@ -27,6 +26,7 @@ from pipeline.hands import KeypointsFileDetector, LiftConfig, hand_from_wilor, l
 from pipeline.hands.lifting import read_keypoint_depths
 from pipeline.hands.wilor import wilor_keypoints_2d
 from pipeline.observation import HandPose, Observation
+from pipeline.testing.pointing_scenes import INTRINSICS, Scene, finger_spheres, pointing_hand, render_depth
 
 RADIUS = 0.008
 

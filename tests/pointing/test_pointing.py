@@ -1,6 +1,5 @@
 import numpy as np
 import pytest
-from pointing_scenes import INTRINSICS, Scene, finger_spheres, observation, pointing_hand, true_hit
 
 from membank.hand import FINGERS, INDEX_DIP, INDEX_MCP, INDEX_PIP, INDEX_TIP, WRIST
 from pipeline.observation import HandPose, Observation
@@ -12,6 +11,7 @@ from pipeline.pointing import (
     fit_pointing_ray,
     locate_target,
 )
+from pipeline.testing.pointing_scenes import INTRINSICS, Scene, finger_spheres, observation, pointing_hand, true_hit
 
 BOX = (np.array([-0.05, 0.05, 0.65]), np.array([0.05, 0.2, 0.75]))
 BOX2 = (np.array([-0.25, 0.10, 0.70]), np.array([-0.15, 0.22, 0.80]))
@@ -47,23 +47,57 @@ def scene_obs():
 
 
 @pytest.mark.parametrize(
-    ("wrist", "target"),
-    [([0.12, 0.0, 0.35], [0.0, 0.1, 0.65]),  # box front face
-     ([0.12, 0.0, 0.35], [-0.2, 0.12, 0.72]),  # second box
-     ([0.10, -0.05, 0.30], [0.15, 0.3, 0.9])],  # table plane, oblique
+    ("wrist", "target", "cone_deg"),
+    [([0.12, 0.0, 0.35], [0.0, 0.1, 0.65], PointingConfig.cone_deg),  # box front face
+     ([0.12, 0.0, 0.35], [-0.2, 0.12, 0.72], PointingConfig.cone_deg),  # second box
+     ([0.10, -0.05, 0.30], [0.15, 0.3, 0.9], 0.0)],  # table plane, oblique: the ray's own first hit
 )
-def test_outliers_on_a_fifth_of_the_finger_keypoints(scene_obs, wrist, target):
+def test_outliers_on_a_fifth_of_the_finger_keypoints(scene_obs, wrist, target, cone_deg):
     rng = np.random.default_rng(0)
     kp, d = _pointing(wrist, target)
     hit = true_hit(SCENE, np.asarray(wrist, float), d)
+    config = PointingConfig(cone_deg=cone_deg)
     # 1 of the 5 finger keypoints (wrist + index chain) = 20 %, every position in turn.
     for joint in (WRIST, *POINTING_JOINTS):
         noisy = _outlier(kp + rng.normal(0, 0.0002, kp.shape), joint, rng)
-        res = locate_target(_hand(noisy), scene_obs)
+        res = locate_target(_hand(noisy), scene_obs, config)
         assert np.linalg.norm(res.point - hit) < 0.01, (joint, res.point, hit)
         if joint != WRIST:
             assert not res.inliers[POINTING_JOINTS.index(joint)]
             assert res.inliers.sum() == 3
+
+
+def _in_box(point, box, tol=0.005):
+    lo, hi = box
+    return bool(np.all(point >= lo - tol) and np.all(point <= hi + tol))
+
+
+def test_a_ray_passing_beside_an_object_selects_it(scene_obs):
+    # Aimed 2.5 cm right of the box's front face: the exact ray goes past it and out of the view.
+    kp, _ = _pointing([0.12, 0.0, 0.35], [0.075, 0.12, 0.65])
+    with pytest.raises(PointingError, match="hits nothing"):
+        locate_target(_hand(kp), scene_obs, PointingConfig(cone_deg=0))
+    res = locate_target(_hand(kp), scene_obs)
+    assert res.selected_by == "cone" and _in_box(res.point, BOX), res.point
+    centre = INTRINSICS.project(np.array([0.0, 0.1, 0.65]))
+    assert res.object_mask[int(centre[1]), int(centre[0])]
+    u, v = np.rint(res.pixel).astype(int)
+    assert res.object_mask[v, u]
+
+
+def test_the_object_in_front_wins_a_tie(scene_obs):
+    # BOX2 lies behind BOX's left edge as seen from this hand; a ray grazing both picks the nearer.
+    hand_at = np.array([0.12, 0.0, 0.35])
+    kp, d = _pointing(hand_at, [-0.05, 0.12, 0.65])
+    res = locate_target(_hand(kp), scene_obs)
+    assert _in_box(res.point, BOX)
+
+
+def test_pointing_far_from_every_object_is_the_ray_hit(scene_obs):
+    kp, d = _pointing([0.12, 0.0, 0.35], [0.45, 0.35, 0.95])  # the table, far right of both boxes
+    res = locate_target(_hand(kp), scene_obs)
+    assert res.selected_by == "ray"
+    assert np.linalg.norm(res.point - true_hit(SCENE, np.array([0.12, 0.0, 0.35]), d)) < 0.01
 
 
 def test_without_ransac_the_outlier_would_break_it():
@@ -162,7 +196,7 @@ def test_parametric_hand_points_near_what_the_finger_aims_at(scene_obs, pixel):
     runtime's line through wrist and index joints is not the finger's own line, but lands near its target.
     (Robustness to outlier joints is tested above on hands whose wrist lies on the finger's line: a real
     hand's wrist does not, and one corrupted joint then moves the hit by up to the wrist's offset.)"""
-    pytest.importorskip("pipeline.sim.hand_model")
+    pytest.importorskip("pybullet")  # the simulated user places its hand among PyBullet objects
     from pipeline.eval.user import EXACT, Person, pointing_gesture
     from pipeline.sim.hand_model import HandModel
 
@@ -182,8 +216,10 @@ def test_noisy_depth_with_flying_pixels(scene_obs):
     flying = rng.random(depth.shape) < 0.02
     noisy[flying] = rng.uniform(0.2, 1.2, flying.sum())
     obs = Observation(scene_obs.color, np.where(depth > 0, noisy, 0).astype(np.float32), INTRINSICS)
-    for wrist, target in (([0.12, 0.0, 0.35], [0.0, 0.1, 0.65]), ([0.10, -0.05, 0.30], [0.15, 0.3, 0.9])):
+    # The box by cone selection (the flying pixels are no object), the table by the ray's own first hit.
+    for wrist, target, cone_deg in (([0.12, 0.0, 0.35], [0.0, 0.1, 0.65], PointingConfig.cone_deg),
+                                    ([0.10, -0.05, 0.30], [0.15, 0.3, 0.9], 0.0)):
         kp, d = _pointing(wrist, target)
         hit = true_hit(SCENE, np.asarray(wrist, float), d)
-        res = locate_target(_hand(kp), obs)
+        res = locate_target(_hand(kp), obs, PointingConfig(cone_deg=cone_deg))
         assert np.linalg.norm(res.point - hit) < 0.01, (res.point, hit)

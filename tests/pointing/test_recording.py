@@ -1,10 +1,10 @@
 import numpy as np
-from pointing_scenes import INTRINSICS, Scene, observation, pointing_hand
 
 from pipeline.grasp import Grasp
 from pipeline.grasp_recording import GraspRecorder, RetrievedView, gripper_strips
 from pipeline.observation import HandPose
 from pipeline.pointing import locate_target
+from pipeline.testing.pointing_scenes import INTRINSICS, Scene, observation, pointing_hand
 
 
 def _entities(path):

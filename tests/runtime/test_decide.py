@@ -2,13 +2,13 @@
 
 import numpy as np
 import pytest
-from runtime_fixtures import build_bank, triplet_rows
 
 from pipeline.candidates import CandidateConfig
 from pipeline.decide import VIEW_ALIGNED, DecideConfig, decide
 from pipeline.grasp import frobenius_deviation
 from pipeline.retrieval import Memory, entries_from_table
 from pipeline.rotation import hand_rotation
+from pipeline.testing.runtime_data import build_bank, triplet_rows
 
 LIGHT = CandidateConfig(num_seeds=16, approach_azimuths=4, num_angles=6, depths=(0.015, 0.03))
 

@@ -5,7 +5,6 @@ import json
 import numpy as np
 import pyarrow as pa
 import pytest
-from runtime_fixtures import triplet_rows
 from typer.testing import CliRunner
 
 from membank import schema
@@ -13,6 +12,7 @@ from membank.bank import Bank
 from pipeline.embeddings import embed_bank
 from pipeline.features.offline import OfflineBackend
 from pipeline.retrieval import ImageRanker, Memory
+from pipeline.testing.runtime_data import triplet_rows
 
 
 @pytest.fixture(scope="module")

@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 import torch
-from runtime_fixtures import synthetic_object
 from tiny_models import tiny_clip, tiny_dinov2, tiny_stable_diffusion
 
 from pipeline.features import ImageView, WeightsNotFoundError, load_embedder, load_matcher
+from pipeline.testing.runtime_data import synthetic_object
 from pipeline.transfer import transfer_points
 
 

@@ -1,10 +1,10 @@
 import numpy as np
 import pytest
-from runtime_fixtures import random_hands
 from scipy.spatial.transform import Rotation
 
 from membank.hand import canonicalize_batch, mirror
 from pipeline.retrieval import GestureIndex
+from pipeline.testing.runtime_data import random_hands
 
 N = 10_000
 
@@ -90,10 +90,9 @@ def test_index_errors():
 
 
 def test_index_from_a_bank_pushes_filters_to_duckdb_and_skips_rejected(tmp_path):
-    from runtime_fixtures import build_bank
-
     from membank import curate, schema
     from membank.hand import canonicalize
+    from pipeline.testing.runtime_data import build_bank
 
     bank = build_bank(tmp_path / "bank", per_entry=2)
     table = bank.read_triplets(["triplet_id", "hand_side", "gesture", "category", "keypoints_3d"])

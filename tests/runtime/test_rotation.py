@@ -1,10 +1,10 @@
 import numpy as np
 import pytest
-from runtime_fixtures import pinch, random_hands
 from scipy.spatial.transform import Rotation
 
 from membank.hand import INDEX_MCP, INDEX_TIP, THUMB_MCP, mirror
 from pipeline.rotation import hand_axes, hand_rotation
+from pipeline.testing.runtime_data import pinch, random_hands
 
 
 def test_documented_pinch_gives_documented_gripper():

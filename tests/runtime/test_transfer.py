@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
-from runtime_fixtures import inside_points, sim_view, similarity_pair, synthetic_object
 
 from pipeline.features import DenseFeatures, ImageView
 from pipeline.features.offline import OfflineBackend, estimate_mask
+from pipeline.testing.runtime_data import inside_points, sim_view, similarity_pair, synthetic_object
 from pipeline.transfer import TTA_VARIANTS, augment, cosine_maps, transfer_points
 
 BACKEND = OfflineBackend()

@@ -1,4 +1,4 @@
-"""Small generated banks for the curation/viz/export tests (no ingest, no downloads)."""
+"""Small generated banks for the curation, viz and export tests and benchmarks (no ingest, no downloads)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Generated hands for the runtime tests (no fixtures are downloaded)."""
+"""Generated hands, object crops, simulated views and small banks for the runtime tests and benchmarks."""
 
 from __future__ import annotations
 
