@@ -6,7 +6,7 @@
 - :mod:`pipeline.sim.hand_rig`: the hand as PyBullet capsules, for rendering and contact queries.
 - :mod:`pipeline.sim.render`: ``Camera`` (Intrinsics + T_world_cam, OpenCV frame) and ``render``.
 - :mod:`pipeline.sim.clips`: synthetic clips written in the real HOI4D layout, with a ground-truth sidecar;
-  :mod:`pipeline.sim.synth_cli` is its verb ``membank synth hoi4d``; :mod:`pipeline.sim.sheet` the contact sheet.
+  :mod:`pipeline.cli.synth` is its verb ``membank synth hoi4d``; :mod:`pipeline.sim.sheet` the contact sheet.
 
 Nothing here is imported by ``membank``; importing this package does not import PyBullet.
 """

@@ -4,8 +4,8 @@ import numpy as np
 import typer
 from typer.testing import CliRunner
 
+from pipeline.cli.robot import register
 from pipeline.grasp import Grasp
-from pipeline.robot.cli import register
 
 
 def _app() -> typer.Typer:

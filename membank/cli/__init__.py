@@ -1,7 +1,13 @@
-"""The ``membank`` command line: one verb per job.
+"""The ``membank`` command line: one verb per job, a module per verb group.
 
-membank's own verbs are registered here; the runtime (``pipeline``) adds its verbs through the
-``membank.commands`` entry point group, so this package never imports it.
+- :mod:`membank.cli.view`: ``view``
+- :mod:`membank.cli.curate`: ``curate …``
+- :mod:`membank.cli.export`: ``export …``, ``import …``
+- :mod:`membank.cli.ingest`: ``ingest …``, ``capture-template``
+- :mod:`membank.cli.info`: ``info``, ``sql``
+
+The runtime (``pipeline``) adds its verbs (:mod:`pipeline.cli`) through the ``membank.commands`` entry point
+group, so this package never imports it.
 """
 
 from __future__ import annotations
@@ -10,8 +16,8 @@ from importlib.metadata import entry_points
 
 import typer
 
-from membank import __version__, cli_curate
-from membank.ingest import cli as ingest_cli
+from membank import __version__
+from membank.cli import curate, export, info, ingest, view
 
 app = typer.Typer(
     name="membank",
@@ -35,8 +41,9 @@ def _root(
     """Gesture-conditioned affordance memory banks and the GAT-Grasp runtime."""
 
 
-cli_curate.register(app)
-ingest_cli.register(app)
+# in this order, the order `membank --help` lists them in
+for verbs in (view, curate, export, ingest, info):
+    verbs.register(app)
 
 
 def _register_plugins(target: typer.Typer) -> None:
