@@ -16,15 +16,17 @@ Entity tree (the 3D scene is the camera frame, OpenCV axes)::
 
 from __future__ import annotations
 
+import argparse
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import rerun as rr
+import rerun.blueprint as rrb
 
 from membank import hand as hand_joints
-from membank import viz
+from membank import rerun_cli, viz
 from membank.camera import depth_to_points
 from pipeline.grasp import Grasp
 from pipeline.observation import HandPose, Observation
@@ -36,6 +38,7 @@ MAX_CLOUD_POINTS = 60_000
 POINTING_COLOUR = (255, 120, 180)
 GESTURE_COLOUR = (70, 120, 255)
 CHOSEN_COLOUR = (40, 230, 60)
+SHOWN_RETRIEVALS = 5  # retrieved crops the default layout has a view for (the runtime's default top-K)
 
 
 @dataclass
@@ -61,13 +64,33 @@ def gripper_strips(grasp: Grasp) -> list[np.ndarray]:
     ]
 
 
-class GraspRecorder:
-    """Writes the stages of one grasp decision to an ``.rrd`` file as they are logged."""
+def grasp_blueprint(extra_images: Sequence[tuple[str, str]] = ()) -> rrb.Blueprint:
+    """The default layout: the camera image with every 2D overlay and the 3D scene, then the ROI, the
+    retrieved crops and the summary; ``extra_images`` (origin, title) add 2D views in the bottom row."""
+    retrieved = [rrb.Spatial2DView(origin=f"retrieval/{rank}", name=f"retrieved #{rank + 1}")
+                 for rank in range(SHOWN_RETRIEVALS)]
+    bottom = [rrb.Spatial2DView(origin="roi", name="target crop I^T"), rrb.Grid(*retrieved, name="retrieved I^S"),
+              *(rrb.Spatial2DView(origin=origin, name=title) for origin, title in extra_images),
+              rrb.TextDocumentView(origin="summary", name="summary")]
+    return rrb.Blueprint(
+        rrb.Vertical(
+            rrb.Horizontal(rrb.Spatial2DView(origin="scene/camera", name="camera"),
+                           rrb.Spatial3DView(origin="scene", name="scene (camera frame, m)")),
+            rrb.Horizontal(*bottom),
+            row_shares=[3, 2],
+        ),
+        collapse_panels=True,
+    )
 
-    def __init__(self, path: str | Path, application_id: str = "membank_grasp") -> None:
-        self.path = Path(path)
-        self.rec = rr.RecordingStream(application_id)
-        self.rec.save(str(self.path))
+
+class GraspRecorder:
+    """Sends the stages of one grasp decision to rerun as they are logged: to an ``.rrd`` file at ``sink``, or
+    where rerun's script flags say (``sink`` from :func:`membank.rerun_cli.rerun_options`)."""
+
+    def __init__(self, sink: str | Path | argparse.Namespace, application_id: str = "membank_grasp",
+                 blueprint: rrb.Blueprint | None = None) -> None:
+        self.args = sink if isinstance(sink, argparse.Namespace) else rerun_cli.save_to(sink)
+        self.rec = rerun_cli.start(self.args, application_id, blueprint or grasp_blueprint())
         viz.log_annotations(self.rec, "scene/pointing")
         viz.log_annotations(self.rec, "scene/gesture")
         self.rec.log("scene", rr.ViewCoordinates.RDF, static=True)
@@ -167,7 +190,7 @@ class GraspRecorder:
                          rr.LineStrips3D(gripper_strips(grasp), colors=CHOSEN_COLOUR, radii=0.003))
         self.rec.log("summary", rr.TextDocument(summary_markdown, media_type=rr.MediaType.MARKDOWN))
 
-    def close(self) -> Path:
-        self.rec.flush()
-        self.rec.disconnect()
-        return self.path
+    def close(self) -> Path | None:
+        """Finish the recording; the ``.rrd`` file it was saved to, if any."""
+        rerun_cli.finish(self.rec, self.args)
+        return None if self.args.save is None else Path(self.args.save)

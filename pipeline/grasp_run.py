@@ -19,6 +19,7 @@ Output (``grasp.json``)::
 
 from __future__ import annotations
 
+import argparse
 import json
 import time
 from dataclasses import dataclass
@@ -62,7 +63,7 @@ class GraspRunOptions:
     roi_size: int | None = None
     epsilon: float = 0.01
     out: Path = Path("grasp.json")
-    rrd: Path | None = None
+    rerun: argparse.Namespace | None = None  # where to send the recording (membank.rerun_cli); None: nowhere
 
 
 class GestureInputs:
@@ -136,13 +137,14 @@ def run_grasp(options: GraspRunOptions) -> str:
     timings.update(decision.timings)
     report = decision_report(decision, pointed, obs, bank, config, options, timings)
     report["hands"] = {"pointing": hand_to_record(pointing), "grasp": hand_to_record(grasp_hand)}
-    if options.rrd is not None:
-        record_decision(options.rrd, obs, pointing, grasp_hand, pointed, decision, bank, config, report)
     _write_json(options.out, report)
+    saved = None
+    if options.rerun is not None:  # after grasp.json: with --serve this returns only on Ctrl-C
+        saved = record_decision(options.rerun, obs, pointing, grasp_hand, pointed, decision, bank, config, report)
     g = decision.grasp
     if g is None:
         return f"no grasp found ({'; '.join(decision.notes)}); wrote {options.out}"
-    extra = f" and {options.rrd}" if options.rrd else ""
+    extra = f" and {saved}" if saved else ""
     return (
         f"grasp at ({', '.join(f'{v:.3f}' for v in g.t)}) m camera frame, width {g.width:.3f} m, from "
         f"{len(decision.retrieved_ids)} retrieved triplet(s) [{decision.backend}] in "
@@ -224,15 +226,14 @@ def retrieved_records(decision, bank, config) -> list[dict]:
     return out
 
 
-def record_decision(path: Path, obs: Observation, pointing: HandPose, grasp_hand: HandPose, pointed, decision,
-                    bank, config, report: dict) -> Path:
-    """Write the rerun recording of every stage (see :mod:`pipeline.grasp_recording`)."""
+def record_decision(sink: argparse.Namespace, obs: Observation, pointing: HandPose, grasp_hand: HandPose, pointed,
+                    decision, bank, config, report: dict) -> Path | None:
+    """Send the rerun recording of every stage where ``sink`` says (see :mod:`pipeline.grasp_recording`);
+    the ``.rrd`` file it was saved to, if any."""
     from pipeline.decide import memory_for
     from pipeline.grasp_recording import GraspRecorder, RetrievedView
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    rec = GraspRecorder(path)
+    rec = GraspRecorder(sink)
     rec.observation(obs)
     rec.pointing(pointing, pointed, obs)
     views = []

@@ -10,10 +10,12 @@ rerun is imported inside the command, so ``membank --help`` stays fast.
 
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
 
 import typer
 
+from membank import rerun_cli
 from membank.cli.common import BANK_ARG, WHERE_OPT, fail, open_bank
 
 
@@ -22,6 +24,7 @@ def register(app: typer.Typer) -> None:
     app.command("view")(view)
 
 
+@rerun_cli.rerun_options
 def view(
     bank_path: Path = BANK_ARG,
     where: str | None = WHERE_OPT,
@@ -33,25 +36,20 @@ def view(
     clips: Path | None = typer.Option(
         None, "--clips", help="HOI4D root holding the clips: adds the source frame with its crop box."
     ),
-    save: Path | None = typer.Option(None, "--save", help="Write the recording to this .rrd file."),
-    spawn: bool = typer.Option(False, "--spawn", help="Open a local rerun viewer."),
-    serve: bool = typer.Option(False, "--serve", help="Serve it to a web viewer (gRPC + http) until Ctrl-C."),
-    web_port: int = typer.Option(9090, "--web-port", help="Web viewer port with --serve."),
+    rerun_args: argparse.Namespace | None = None,
 ) -> None:
     """Look at triplets in rerun: crop + mask + contact points, the hand in 3D, its canonical gesture.
 
-    Each triplet is one step of the `triplet` timeline. Without --save/--spawn/--serve the recording is
-    written to BANK_NAME.rrd in the current folder (open it with `rerun FILE.rrd`).
+    Each triplet is one step of the `triplet` timeline. Where the recording goes: rerun's standard flags
+    (--save FILE, --spawn, --serve, --connect [--url URL], --stdout); without any, it is written to
+    BANK_NAME.rrd in the current folder (open it with `rerun FILE.rrd`).
     """
     from membank import viz
 
     bank = open_bank(bank_path)
-    if sum([save is not None, spawn, serve]) > 1:
-        fail("choose one of --save, --spawn, --serve")
-    if not (spawn or serve) and save is None:
-        save = Path(f"{bank.root.name}.rrd")
+    if rerun_args is None:
+        rerun_args = rerun_cli.save_to(f"{bank.root.name}.rrd")
     loader = _frame_loader(clips) if clips is not None else None
-    rec = viz.new_recording()
     if neighbours is not None:
         try:
             hits = viz.gesture_neighbours(bank, neighbours, k)
@@ -66,36 +64,20 @@ def view(
         if total == 0:
             fail(f"no triplets in bank {bank.root} match {where!r}" if where else f"bank {bank.root} is empty")
         blueprint = viz.bank_blueprint(with_source=loader is not None)
-    if save is not None:
-        rec.save(str(save), default_blueprint=blueprint)
-    elif spawn:
-        rec.spawn(default_blueprint=blueprint)
-    else:
-        import rerun as rr
-
-        uri = rec.serve_grpc(default_blueprint=blueprint)
-        rr.serve_web_viewer(web_port=web_port, open_browser=False, connect_to=uri)
+    rec = rerun_cli.start(rerun_args, viz.APPLICATION_ID, blueprint)
     if neighbours is not None:
         viz.log_neighbours(rec, bank, neighbours, hits)
         what = f"triplet {neighbours} and {len(hits)} gesture neighbour(s)"
     else:
         logged, found = viz.log_bank(rec, viz.iter_rows(bank, where, limit), loader, total, progress=total > 200)
         what = f"{logged} triplet(s)" + (f", {found} with their source frame" if loader else "")
-    rec.flush()
-    if save is not None:
-        rec.disconnect()
-        typer.echo(f"wrote {what} to {save} (open with: rerun {save})")
-    elif serve:
-        typer.echo(f"serving {what}: open http://localhost:{web_port}/?url={uri} ; Ctrl-C to stop")
-        try:
-            import time
-
-            while True:
-                time.sleep(1)
-        except KeyboardInterrupt:
-            pass
-    else:
-        typer.echo(f"sent {what} to the viewer")
+    if rerun_args.save is not None:
+        typer.echo(f"wrote {what} to {rerun_args.save} (open with: rerun {rerun_args.save})")
+    elif rerun_args.serve:
+        typer.echo(f"serving {what} to the web viewer; Ctrl-C to stop")
+    else:  # to stderr: with --stdout, stdout carries the recording
+        typer.echo(f"sent {what} to the viewer", err=True)
+    rerun_cli.finish(rec, rerun_args)
 
 
 def _frame_loader(clips_root: Path):

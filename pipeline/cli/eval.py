@@ -5,11 +5,15 @@ The simulator, the runtime and the bank are imported inside the commands, so ``m
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
+import tempfile
 from pathlib import Path
 
 import typer
+
+from membank import rerun_cli
 
 
 def register(app: typer.Typer) -> None:
@@ -36,6 +40,7 @@ SPLIT_HELP = ("Episode seeds: 'dev' (seeds from 0; choose thresholds and designs
               "report these).")
 
 
+@rerun_cli.rerun_options
 def episode(
     bank: Path = typer.Option(..., "--bank", help="Affordance memory bank (a folder made by `membank ingest`)."),
     task: str = typer.Option(..., "--task", help="Task name from pipeline/eval/tasks.csv, e.g. mug.handle."),
@@ -51,30 +56,51 @@ def episode(
     backend: str | None = typer.Option(None, "--backend", help="Default feature backend (default: the runtime's)."),
     backend_weights: list[str] | None = typer.Option(
         None, "--backend-weights", help="NAME=PATH of local model weights for a backend (repeatable)."),
-    rrd: Path | None = typer.Option(
-        None, "--rrd", help="Write a rerun recording here (with several methods: one file per method, "
-        "suffixed with its name)."),
+    rrd: Path | None = typer.Option(None, "--rrd", help=rerun_cli.RRD_HELP),
     as_json: bool = typer.Option(False, "--json", help="Print the records as JSON lines instead of a summary."),
+    rerun_args: argparse.Namespace | None = None,
 ) -> None:
     """Run one grasp episode on the simulated SR3: scene → observation → pointing and grasp gestures →
     pipeline.decide → execution → score (success = lifted and held with both fingers on the intended part;
-    DTM of the contact point against the part's mask)."""
+    DTM of the contact point against the part's mask).
+
+    A rerun recording per method goes where rerun's standard flags say (--save FILE or --rrd FILE, --spawn,
+    --serve, --connect [--url URL], --stdout); saved with several methods, one file per method, suffixed
+    with its name. Without the flags, none is made."""
     from pipeline.eval.methods import resolve_methods, run_episode
 
-    try:
-        chosen = resolve_methods(_split(methods) or ["full"])
-        records = run_episode(bank, task, scene, seed, chosen, backend=backend, weights=_weights(backend_weights),
-                              rrd=rrd)
-    except (FileNotFoundError, ValueError, KeyError) as exc:
-        typer.echo(f"error: {exc}", err=True)
-        raise typer.Exit(2) from None
-    for r in records:
-        if as_json:
-            typer.echo(json.dumps(r.to_json(), sort_keys=True))
-        else:
-            dtm = "–" if r.dtm != r.dtm else f"{r.dtm:.3f}"
-            typer.echo(f"{r.method:18s} {r.episode}  {r.outcome:15s} success={r.success} lifted={r.lifted} "
-                       f"part_contact={r.part_contact} DTM={dtm}" + (f"  ({r.error})" if r.error else ""))
+    sink = rerun_cli.with_rrd(rerun_args, rrd)
+    with tempfile.TemporaryDirectory(prefix="membank-episode-") as scratch:
+        # the episode runner writes recordings to files; a live viewer gets them once they are written
+        files = None
+        if sink is not None:
+            files = Path(sink.save) if sink.save is not None else Path(scratch) / "episode.rrd"
+        try:
+            chosen = resolve_methods(_split(methods) or ["full"])
+            records = run_episode(bank, task, scene, seed, chosen, backend=backend,
+                                  weights=_weights(backend_weights), rrd=files)
+        except (FileNotFoundError, ValueError, KeyError) as exc:
+            typer.echo(f"error: {exc}", err=True)
+            raise typer.Exit(2) from None
+        to_stderr = sink is not None and sink.stdout  # stdout carries the recording then
+        for r in records:
+            if as_json:
+                typer.echo(json.dumps(r.to_json(), sort_keys=True), err=to_stderr)
+            else:
+                dtm = "–" if r.dtm != r.dtm else f"{r.dtm:.3f}"
+                typer.echo(f"{r.method:18s} {r.episode}  {r.outcome:15s} success={r.success} lifted={r.lifted} "
+                           f"part_contact={r.part_contact} DTM={dtm}" + (f"  ({r.error})" if r.error else ""),
+                           err=to_stderr)
+        if sink is not None and sink.save is None:
+            _send_recordings(sorted(Path(scratch).glob("*.rrd")), sink)
+
+
+def _send_recordings(files: list[Path], sink: argparse.Namespace) -> None:
+    """Forward the recordings in ``files`` (each keeps its own recording id) to the viewer ``sink`` names."""
+    rec = rerun_cli.start(sink, "membank_episode")
+    for path in files:
+        rec.log_file_from_path(path)
+    rerun_cli.finish(rec, sink)
 
 
 def evaluate(

@@ -5,9 +5,12 @@ Heavy imports (cv2, the detectors, the runtime) happen inside the commands so ``
 
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
 
 import typer
+
+from membank import rerun_cli
 
 calibrate_app = typer.Typer(
     name="calibrate",
@@ -23,6 +26,7 @@ def register(app: typer.Typer) -> None:
     app.add_typer(calibrate_app, name="calibrate")
 
 
+@rerun_cli.rerun_options
 def grasp(
     bank: Path = typer.Option(..., "--bank", help="Affordance memory bank (a folder made by `membank ingest`)."),
     color: Path = typer.Option(..., "--color", help="Scene colour image (.png/.jpg), the object in view."),
@@ -88,7 +92,8 @@ def grasp(
     ),
     epsilon: float = typer.Option(0.01, help="ε: depth points within this many metres of the pointing ray are hits."),
     out: Path = typer.Option(Path("grasp.json"), "--out", help="Where to write the result."),
-    rrd: Path | None = typer.Option(None, "--rrd", help="Also write a rerun recording of every stage here."),
+    rrd: Path | None = typer.Option(None, "--rrd", help=rerun_cli.RRD_HELP),
+    rerun_args: argparse.Namespace | None = None,
 ) -> None:
     """Run GAT-Grasp on one RGB-D capture: pointing → ROI → retrieval → transfer → R_h → grasp.
 
@@ -96,9 +101,13 @@ def grasp(
     approach/closing/normal, width, depth; plus the 17-float graspnetAPI row and a tool-frame pose with
     z = approach at the fingertip centre; base-frame poses too with --T-base-cam), the pointing result,
     the retrieved triplets, the transferred contact points and per-stage timings.
+
+    A rerun recording of every stage goes where rerun's standard flags say (--save FILE or --rrd FILE,
+    --spawn, --serve, --connect [--url URL], --stdout); without them, none is made.
     """
     from pipeline.grasp_run import GraspRunOptions, run_grasp
 
+    sink = rerun_cli.with_rrd(rerun_args, rrd)
     pairs = []
     for item in weights or []:
         name, sep, folder = item.partition("=")
@@ -111,14 +120,14 @@ def grasp(
         pointing_depth=pointing_depth, gesture_depth=gesture_depth, depth_scale=depth_scale, T_base_cam=T_base_cam,
         detector=detector, hand_side=hand_side, backend=backend, candidates=candidates, top_k=top_k,
         retrieval=retrieval, category=category, where=where, weights=pairs, device=device,
-        roi_size=roi_size, epsilon=epsilon, out=out, rrd=rrd,
+        roi_size=roi_size, epsilon=epsilon, out=out, rerun=sink,
     )
     try:
         summary = run_grasp(options)
     except ValueError as e:
         typer.echo(f"error: {e}", err=True)
         raise typer.Exit(code=2) from None
-    typer.echo(summary)
+    typer.echo(summary, err=sink is not None and sink.stdout)  # stdout carries the recording then
 
 
 @calibrate_app.command("hand-eye", no_args_is_help=True)

@@ -327,10 +327,12 @@ def write_rrd(path: str | Path, prep: PreparedEpisode, record: EpisodeRecord, de
     grasp recorder's stages, the intended part, the outcome and the camera's view after the lift."""
     import rerun as rr
 
-    from pipeline.grasp_recording import POINTING_COLOUR, GraspRecorder, RetrievedView
+    from pipeline.grasp_recording import POINTING_COLOUR, GraspRecorder, RetrievedView, grasp_blueprint
     from pipeline.pointing import crop_with_padding
 
-    rec = GraspRecorder(path, application_id="membank_episode")
+    layout = grasp_blueprint([(f"gestures/{name}", f"{name} gesture") for name in prep.gestures]
+                             + [("episode/after", "after the lift")])
+    rec = GraspRecorder(path, application_id="membank_episode", blueprint=layout)
     obs = prep.observation
     rec.observation(obs)
     rec.rec.log("scene/camera/image/intended_part", rr.SegmentationImage(prep.part_mask.astype(np.uint8)))
