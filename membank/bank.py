@@ -27,14 +27,15 @@ import datetime as dt
 import json
 import os
 import re
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from membank import schema, storage
+from membank import bank_reads, schema, storage
 from membank.storage import Location
 
 MANIFEST_FILE = "manifest.json"
@@ -315,10 +316,41 @@ class Bank:
             con.execute(f"CREATE VIEW curation AS SELECT {cols} WHERE false")
         con.execute(BANK_VIEW_SQL)
         for model in self.embedding_models():
-            name = "embeddings_" + re.sub(r"\W", "_", model)
+            name = bank_reads.embeddings_view(model)
             source = _parquet_source(con, name, self.location / EMBEDDINGS_DIR / model, "*.parquet")
             con.execute(f'CREATE VIEW "{name}" AS SELECT * FROM {source}')
         return con
+
+    # ------------------------------------------------------------------ what the runtime reads
+    def select(self, columns: Sequence[str], where: str | None = None, ids: Sequence[str] | None = None,
+               curated: bool = True) -> pa.Table:
+        """``columns`` of the curated ``bank`` view (``curated=False``: the ``triplets`` view, every stored row)
+        as Arrow, filtered by a DuckDB SQL predicate over the view's columns and/or to the rows whose
+        ``triplet_id`` is in ``ids``. Raises ``ValueError`` naming the bank for a predicate DuckDB rejects."""
+        con = self.connect()
+        try:
+            return bank_reads.select(con, columns, where, ids, "bank" if curated else "triplets")
+        except ValueError as exc:
+            raise ValueError(f"bank {self.root}: {exc}") from exc
+        finally:
+            con.close()
+
+    def embeddings(self, model: str, ids: Sequence[str] | None = None) -> tuple[list[str], np.ndarray]:
+        """The triplet ids and ``(n, D)`` float32 vectors stored under ``BANK/embeddings/<model>/`` (only those
+        of ``ids`` if given; in no particular order). Raises :class:`BankError` when there are none for it."""
+        models = self.embedding_models()
+        if model not in models:
+            raise BankError(f"bank {self.root} has no embeddings/{model}/ (has: {', '.join(models) or 'none'})")
+        con = self.connect()
+        try:
+            return bank_reads.embeddings(con, model, ids)
+        finally:
+            con.close()
+
+    def state_key(self) -> str:
+        """A short digest that changes whenever what the views read changes: a shard appended, a curation
+        decision recorded, embeddings written (a key for caches of what was read from this bank)."""
+        return bank_reads.state_key(self.location, (TRIPLETS_DIR, CURATION_DIR, EMBEDDINGS_DIR))
 
     def __repr__(self) -> str:
         return f"Bank({str(self.root)!r}, triplets={self.manifest.get('counts', {}).get('triplets')})"
