@@ -16,8 +16,9 @@ A crash between the two leaves a complete shard and a stale manifest, which the 
 A bank may live in a local folder or at any URI pyarrow's filesystem layer resolves (``file:///…``,
 ``s3://bucket/bank``): every file access goes through :mod:`membank.storage`. On object stores there are
 no locks and no renames (an object PUT is atomic by itself), so a remote bank has a single writer, the
-ingest driver. For local banks ``bank.root`` is a ``Path``; for remote ones it is a
-:class:`membank.storage.Location` (``/`` and ``str`` work on both).
+ingest driver. Every path a bank hands out (``bank.root``, its shards, run folders) is a
+:class:`membank.storage.Location`, local or remote alike; ``Location.local_path()`` gives the ``Path`` of a
+local one.
 """
 
 from __future__ import annotations
@@ -73,7 +74,7 @@ class AppendResult:
 
     appended: int
     skipped: int
-    shard: Path | Location | None
+    shard: Location | None
 
 
 class Bank:
@@ -81,7 +82,6 @@ class Bank:
 
     def __init__(self, root: str | os.PathLike | Location, manifest: dict) -> None:
         self.location = storage.resolve(root)
-        self.root: Path | Location = self.location.local_path() if self.location.is_local else self.location
         self.manifest = manifest
         self._ids: set[str] = set()
         self._read_shards: set[str] = set()  # shard names whose ids are in _ids (shards never change)
@@ -137,27 +137,28 @@ class Bank:
 
     # ------------------------------------------------------------------ paths
     @property
-    def triplets_dir(self) -> Path:
-        return self.root / TRIPLETS_DIR
+    def root(self) -> Location:
+        """The bank's folder (the same as ``location``)."""
+        return self.location
 
     @property
-    def runs_dir(self) -> Path:
-        return self.root / RUNS_DIR
+    def triplets_dir(self) -> Location:
+        return self.location / TRIPLETS_DIR
 
-    def shards(self) -> list[Path | Location]:
+    @property
+    def runs_dir(self) -> Location:
+        return self.location / RUNS_DIR
+
+    def shards(self) -> list[Location]:
         """Committed triplet shards, sorted by name (temp files never match)."""
-        return [self._public(s) for s in (self.location / TRIPLETS_DIR).glob(SHARD_GLOB)]
+        return self._shard_locations()
 
-    def run_dir(self, run_id: str) -> Path | Location:
+    def run_dir(self, run_id: str) -> Location:
         """``BANK/runs/<run_id>/`` (created)."""
         _check_run_id(run_id)
         loc = self.location / RUNS_DIR / run_id
         loc.mkdir()
-        return self._public(loc)
-
-    def _public(self, loc: Location) -> Path | Location:
-        """What callers get for a file of this bank: a ``Path`` when local (as before URIs), else the Location."""
-        return loc.local_path() if loc.is_local else loc
+        return loc
 
     def _shard_locations(self) -> list[Location]:
         return (self.location / TRIPLETS_DIR).glob(SHARD_GLOB)
@@ -201,7 +202,7 @@ class Bank:
         with self._locked():
             self._record(run_id, info=info)
 
-    def _write_shard(self, table: pa.Table, run_id: str) -> Path | Location:
+    def _write_shard(self, table: pa.Table, run_id: str) -> Location:
         folder = self.location / TRIPLETS_DIR
         folder.mkdir()
         taken = {s.name for s in folder.iterdir()}  # one listing, not one request per candidate name
@@ -211,10 +212,10 @@ class Bank:
         final = folder / SHARD_TEMPLATE.format(run_id=run_id, index=index)
         # temp file + fsync + rename locally; one whole-object PUT on object stores (membank.storage)
         final.write_atomic(lambda out: pq.write_table(table, out, compression="zstd"))
-        return self._public(final)
+        return final
 
     def _record(
-        self, run_id: str, appended: pa.Table | None = None, skipped: int = 0, shard: Path | Location | None = None,
+        self, run_id: str, appended: pa.Table | None = None, skipped: int = 0, shard: Location | None = None,
         info: dict | None = None,
     ) -> None:
         manifest = self._reread_manifest()

@@ -19,7 +19,6 @@ import uuid
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
-from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
@@ -95,9 +94,9 @@ def record(
     author: str | None = None,
     time: datetime | None = None,
     check_ids: bool = True,
-) -> Path | Location | None:
-    """Append ``decisions`` to the log as one new file; returns where (a ``Path`` for local banks; ``None``
-    when there is nothing to record).
+) -> Location | None:
+    """Append ``decisions`` to the log as one new file; returns where (``None`` when there is nothing to
+    record).
 
     Unknown triplet ids are an error naming them, and then nothing is written.
     """
@@ -142,22 +141,22 @@ def record(
         os.replace(tmp, final)
     finally:
         tmp.unlink(missing_ok=True)
-    return final
+    return target
 
 
-def flag(bank: Bank, ids: Sequence[str], reason: str, author: str | None = None) -> Path | None:
+def flag(bank: Bank, ids: Sequence[str], reason: str, author: str | None = None) -> Location | None:
     """Reject triplets (the ``bank`` view drops them) and say why."""
     return record(bank, [Decision(i, "flag", reason) for i in dict.fromkeys(ids)], "flag", author)
 
 
-def unflag(bank: Bank, ids: Sequence[str], reason: str = "", author: str | None = None) -> Path | None:
+def unflag(bank: Bank, ids: Sequence[str], reason: str = "", author: str | None = None) -> Location | None:
     """Undo a flag: the triplets return to the ``bank`` view."""
     return record(bank, [Decision(i, "unflag", reason) for i in dict.fromkeys(ids)], "unflag", author)
 
 
 def relabel(
     bank: Bank, ids: Sequence[str], field_name: str, value: str, reason: str = "", author: str | None = None
-) -> Path | None:
+) -> Location | None:
     """Overwrite one string field (e.g. 'category') of triplets in the ``bank`` view."""
     decisions = [Decision(i, "relabel", reason, field_name, value) for i in dict.fromkeys(ids)]
     return record(bank, decisions, f"relabel-{field_name}", author)
@@ -377,7 +376,7 @@ def dedupe(
     embedding: str | None = None,
     dry_run: bool = False,
     author: str | None = None,
-) -> tuple[list[DuplicateGroup], str, Path | None]:
+) -> tuple[list[DuplicateGroup], str, Location | None]:
     """Flag every near-duplicate but the best of its group, reason 'duplicate of <kept id>'.
 
     Returns the groups, the image descriptor used and the log file written (``None`` on a dry run or when
@@ -458,7 +457,7 @@ def split(
     seed: int = 0,
     dry_run: bool = False,
     author: str | None = None,
-) -> tuple[dict[str, str], Path | None]:
+) -> tuple[dict[str, str], Location | None]:
     """Assign every triplet of the ``bank`` view to a split, keeping each ``by`` group in one split.
 
     Recorded as 'relabel' decisions of the field 'split' (the ``bank`` view's ``split`` column). Returns

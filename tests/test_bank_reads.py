@@ -23,7 +23,7 @@ def _ids(bank: Bank) -> list[str]:
 
 def _write_embeddings(bank: Bank, model: str, ids: list[str], dim: int = 4, part: int = 0) -> np.ndarray:
     vectors = np.arange(len(ids) * dim, dtype=np.float32).reshape(len(ids), dim)
-    folder = bank.root / "embeddings" / model
+    folder = bank.root.local_path() / "embeddings" / model
     folder.mkdir(parents=True, exist_ok=True)
     column = pa.FixedSizeListArray.from_arrays(pa.array(vectors.reshape(-1)), dim)
     pq.write_table(pa.table({"triplet_id": ids, "vector": column}), folder / f"part-{part:05d}.parquet")
@@ -73,6 +73,6 @@ def test_state_key_changes_with_shards_curation_and_embeddings(bank, tmp_path):
     _write_embeddings(bank, "offline", _ids(bank))
     keys.append(bank.state_key())
     assert len(set(keys)) == len(keys)
-    (bank.root / "runs").mkdir(exist_ok=True)
-    (bank.root / "runs" / "notes.txt").write_text("not read by any view")
+    (bank.root.local_path() / "runs").mkdir(exist_ok=True)
+    (bank.root.local_path() / "runs" / "notes.txt").write_text("not read by any view")
     assert bank.state_key() == keys[-1]

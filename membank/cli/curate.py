@@ -17,10 +17,15 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 
 from membank.cli.common import BANK_ARG, WHERE_OPT, fail, open_bank
+
+if TYPE_CHECKING:
+    from membank.bank import Bank
+    from membank.storage import Location
 
 curate_app = typer.Typer(
     name="curate",
@@ -36,9 +41,9 @@ def register(app: typer.Typer) -> None:
     app.add_typer(curate_app)
 
 
-def _shown(path, bank) -> str:
-    """A log file's path relative to the bank (local banks) or its URI."""
-    return str(path.relative_to(bank.root)) if isinstance(path, Path) and isinstance(bank.root, Path) else str(path)
+def _shown(path: Location, bank: Bank) -> str:
+    """A log file's path relative to the bank."""
+    return path.path.removeprefix(bank.root.path + "/")
 
 
 def _ids_from(bank, ids: list[str], where: str | None, ids_file: Path | None, view: str = "bank") -> list[str]:

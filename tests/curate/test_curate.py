@@ -44,7 +44,7 @@ def test_unknown_id_is_an_error_and_writes_nothing(small_bank):
     with pytest.raises(ValueError, match="not in bank"):
         curate.flag(small_bank, [ids[0], "nope"], reason="x")
     assert curate.read_log(small_bank).num_rows == 0
-    assert not list((small_bank.root / "curation").glob("*"))
+    assert not list((small_bank.root.local_path() / "curation").glob("*"))
 
 
 def test_relabel_changes_bank_view_not_triplets(small_bank):
@@ -87,13 +87,13 @@ def test_two_concurrent_processes_lose_no_decision(small_bank):
         subprocess.Popen([sys.executable, "-c", script, str(small_bank.root), name, *part])
         for name, part in (("w1", ids[:half]), ("w2", ids[half:]))
     ]
-    (small_bank.root / "go").touch()
+    (small_bank.root.local_path() / "go").touch()
     for p in procs:
         assert p.wait(timeout=120) == 0
     log = curate.read_log(small_bank)
     assert log.num_rows == rounds * len(ids)
-    assert len(list((small_bank.root / "curation").glob("*.parquet"))) == rounds * len(ids)
-    assert not list((small_bank.root / "curation").glob(".*"))
+    assert len(list((small_bank.root.local_path() / "curation").glob("*.parquet"))) == rounds * len(ids)
+    assert not list((small_bank.root.local_path() / "curation").glob(".*"))
     assert _bank_ids(small_bank) == set()
 
 
@@ -131,7 +131,7 @@ def test_dedupe_uses_stored_embeddings_when_present(tmp_path, rng):
     rows = [make_row(rng, i, kp3=kp) for i in range(3)]  # same gesture, different pictures
     bank = make_bank(tmp_path / "bank", rows)
     ids = [r["triplet_id"] for r in rows]
-    folder = bank.root / "embeddings" / "tiny-model"
+    folder = bank.root.local_path() / "embeddings" / "tiny-model"
     folder.mkdir(parents=True)
     vectors = [[1.0, 0.0, 0.0], [0.999, 0.01, 0.0], [0.0, 1.0, 0.0]]  # the model says 0 and 1 look alike
     pq.write_table(pa.table({"triplet_id": ids, "vector": pa.array(vectors, pa.list_(pa.float32(), 3))}),

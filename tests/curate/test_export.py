@@ -89,7 +89,7 @@ def test_parquet_export_is_a_filtered_self_contained_bank(tmp_path, rng):
     rows = [make_row(rng, i, category=i % 3) for i in range(9)]
     bank = make_bank(tmp_path / "bank", rows)
     ids = [r["triplet_id"] for r in rows]
-    folder = bank.root / "embeddings" / "clip-b32"
+    folder = bank.root.local_path() / "embeddings" / "clip-b32"
     folder.mkdir(parents=True)
     vecs = rng.normal(size=(9, 4)).astype(np.float32)
     pq.write_table(pa.table({"triplet_id": ids, "vector": pa.FixedSizeListArray.from_arrays(vecs.ravel(), 4)}),

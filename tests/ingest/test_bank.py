@@ -97,8 +97,8 @@ def test_stale_manifest_is_repaired_from_shards(tmp_path):
     bank = Bank.create(tmp_path / "b")
     bank.append(_table(range(3)), "r1")
     # A crash after the shard rename but before the manifest write: a shard the manifest does not count.
-    pq.write_table(_table(range(10, 12)), bank.triplets_dir / "part-crashed-00000.parquet")
-    (bank.triplets_dir / ".tmp-deadbeef.parquet").write_bytes(b"half a file")
+    pq.write_table(_table(range(10, 12)), bank.triplets_dir.local_path() / "part-crashed-00000.parquet")
+    (bank.triplets_dir.local_path() / ".tmp-deadbeef.parquet").write_bytes(b"half a file")
     bank = Bank.open(tmp_path / "b")
     assert bank.append(_table(range(10, 14)), "r2").appended == 2
     assert bank.manifest["counts"] == {"triplets": 7, "shards": 3}
@@ -129,12 +129,13 @@ def test_bank_view_applies_flags_and_relabels(tmp_path):
     table = _table(range(4))
     bank.append(table, "r")
     ids = table.column("triplet_id").to_pylist()
-    (bank.root / "curation").mkdir()
+    log = bank.root.local_path() / "curation"
+    log.mkdir()
     pq.write_table(_curation([(ids[0], "flag", None, None), (ids[1], "flag", None, None),
-                              (ids[2], "relabel", "category", "Cup")]), bank.root / "curation" / "a.parquet")
+                              (ids[2], "relabel", "category", "Cup")]), log / "a.parquet")
     pq.write_table(_curation([(ids[1], "unflag", None, None), (ids[2], "relabel", "category", "Bowl")], minute=1),
-                   bank.root / "curation" / "b.parquet")
-    pq.write_table(_curation([(None, "flag", None, None)], minute=2), bank.root / "curation" / "c.parquet")
+                   log / "b.parquet")
+    pq.write_table(_curation([(None, "flag", None, None)], minute=2), log / "c.parquet")
     con = bank.connect()
     rows = dict(con.execute("select triplet_id, category from bank").fetchall())
     assert set(rows) == set(ids[1:])
@@ -147,7 +148,7 @@ def test_embedding_views(tmp_path):
     bank = Bank.create(tmp_path / "b")
     table = _table(range(3))
     bank.append(table, "r")
-    folder = bank.root / "embeddings" / "clip-b32"
+    folder = bank.root.local_path() / "embeddings" / "clip-b32"
     folder.mkdir(parents=True)
     vec = pa.FixedSizeListArray.from_arrays(pa.array(np.ones(12, np.float32)), 4)
     pq.write_table(pa.table({"triplet_id": table.column("triplet_id"), "vector": vec}), folder / "part-0.parquet")
@@ -160,6 +161,6 @@ def test_manifest_is_valid_json_after_each_append(tmp_path):
     bank = Bank.create(tmp_path / "b")
     for k in range(3):
         bank.append(_table([k]), f"r{k}")
-        manifest = json.loads((bank.root / "manifest.json").read_text())
+        manifest = json.loads((bank.root.local_path() / "manifest.json").read_text())
         assert manifest["counts"]["triplets"] == k + 1
         assert manifest["schema_version"] == schema.SCHEMA_VERSION
