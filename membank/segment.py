@@ -1,13 +1,44 @@
-"""Object segmentation from depth: the part in front of the supporting plane, the connected part at a seed.
+"""Object segmentation from depth: the parts in front of the supporting plane, the connected part at a seed.
 
-The runtime's weight-free feature backend (``estimate_mask``) and ``membank ingest captures`` (the object
-in a capture's object-alone frame when no mask is given) segment objects this one way.
+The runtime's weight-free feature backend (``estimate_mask``), its pointing stage (``segment_objects``: the
+objects a pointing ray may select) and ``membank ingest captures`` (the object in a capture's object-alone
+frame when no mask is given) segment objects this one way: a plane fitted by RANSAC to inverse depth
+(affine in pixels for a plane, so no intrinsics are needed), and what stands more than 1 cm in front of it.
 """
 
 from __future__ import annotations
 
 import cv2
 import numpy as np
+
+# A pixel is in front of the plane when it is this much nearer the camera, metres.
+FRONT_MARGIN = 0.01
+
+
+def _plane_depth(depth: np.ndarray, valid: np.ndarray, fit: np.ndarray, iterations: int) -> np.ndarray | None:
+    """``(H, W)`` depth of the plane RANSAC-fitted to the inverse depth of the ``fit`` pixels, or None."""
+    h, w = depth.shape
+    v, u = np.nonzero(fit & valid)
+    if len(u) < 20:
+        return None
+    inv = 1.0 / depth[v, u]
+    A = np.stack([u, v, np.ones_like(u)], axis=1).astype(np.float64)
+    rng = np.random.default_rng(0)
+    best, best_in = None, -1
+    tol = np.median(inv) * 0.004  # ~4 mm at 1 m in inverse depth
+    for _ in range(iterations):
+        pick = rng.choice(len(u), 3, replace=False)
+        try:
+            coef = np.linalg.solve(A[pick], inv[pick])
+        except np.linalg.LinAlgError:
+            continue
+        n_in = int((np.abs(A @ coef - inv) < tol).sum())
+        if n_in > best_in:
+            best, best_in = coef, n_in
+    if best is None:
+        return None
+    vv, uu = np.mgrid[0:h, 0:w]
+    return 1.0 / np.maximum(best[0] * uu + best[1] * vv + best[2], 1e-9)
 
 
 def mask_in_front_of_plane(depth: np.ndarray, seed: np.ndarray | None = None,
@@ -28,29 +59,41 @@ def mask_in_front_of_plane(depth: np.ndarray, seed: np.ndarray | None = None,
     ring = np.zeros((h, w), bool)
     b = max(2, min(h, w) // 12)
     ring[:b], ring[-b:], ring[:, :b], ring[:, -b:] = True, True, True, True
-    v, u = np.nonzero(ring & valid)
-    if len(u) < 20:
+    plane = _plane_depth(depth, valid, ring, 100)
+    if plane is None:
         return None
-    inv = 1.0 / depth[v, u]
-    A = np.stack([u, v, np.ones_like(u)], axis=1).astype(np.float64)
-    rng = np.random.default_rng(0)
-    best, best_in = None, -1
-    tol = np.median(inv) * 0.004  # ~4 mm at 1 m in inverse depth
-    for _ in range(100):
-        pick = rng.choice(len(u), 3, replace=False)
-        try:
-            coef = np.linalg.solve(A[pick], inv[pick])
-        except np.linalg.LinAlgError:
-            continue
-        n_in = int((np.abs(A @ coef - inv) < tol).sum())
-        if n_in > best_in:
-            best, best_in = coef, n_in
-    if best is None:
-        return None
-    vv, uu = np.mgrid[0:h, 0:w]
-    plane_depth = 1.0 / np.maximum(best[0] * uu + best[1] * vv + best[2], 1e-9)
-    front = valid & (depth < plane_depth - 0.01)
+    front = valid & (depth < plane - FRONT_MARGIN)
     return pick_component(front if allowed is None else front & allowed, seed)
+
+
+def segment_objects(depth: np.ndarray, min_area: int = 60, depth_jump: float = 0.015,
+                    step: int = 4) -> np.ndarray:
+    """``(H, W)`` int32 labels (0 = none) of the objects standing on the scene's dominant plane.
+
+    ``depth`` ``(H, W)`` float metres (0 = no reading) of a tabletop view, in which the table is the largest
+    plane. The plane is fitted to every ``step``-th pixel's reading; the pixels more than
+    :data:`FRONT_MARGIN` in front of it are split into 4-connected parts wherever neighbouring readings
+    differ by more than ``depth_jump`` (one object in front of another), and parts under ``min_area`` pixels
+    (flying pixels, slivers) are dropped. All zeros when the depth cannot say.
+    """
+    depth = np.asarray(depth, dtype=np.float64)
+    h, w = depth.shape
+    valid = np.isfinite(depth) & (depth > 0)
+    grid = np.zeros((h, w), bool)
+    grid[::step, ::step] = True
+    plane = _plane_depth(depth, valid, grid, 200)
+    if plane is None:
+        return np.zeros((h, w), np.int32)
+    front = valid & (depth < plane - FRONT_MARGIN)
+    cut = np.zeros((h, w), bool)
+    cut[:, 1:] |= np.abs(np.diff(depth, axis=1)) > depth_jump
+    cut[1:, :] |= np.abs(np.diff(depth, axis=0)) > depth_jump
+    n, labels, stats, _ = cv2.connectedComponentsWithStats((front & ~cut).astype(np.uint8), connectivity=4)
+    keep = np.zeros(n, bool)
+    keep[1:] = stats[1:, cv2.CC_STAT_AREA] >= min_area
+    renumber = np.zeros(n, np.int32)
+    renumber[keep] = np.arange(1, int(keep.sum()) + 1)
+    return renumber[labels]
 
 
 def pick_component(mask: np.ndarray, seed: np.ndarray | None = None) -> np.ndarray | None:
