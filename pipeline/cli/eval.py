@@ -122,6 +122,11 @@ def evaluate(
         help="NAME=PATH of local model weights; each named backend also gets a full-pipeline row "
         "(the paper's SD → SD-DINOv2 → CLIP rows), e.g. clip=/models/clip-vit-base-patch32.",
     ),
+    bank_where: str | None = typer.Option(
+        None, "--bank-where",
+        help="Retrieve only from the triplets passing this SQL predicate on the bank's `bank` view, e.g. a "
+        "bank-size sweep: --bank-where \"hash(triplet_id) % 5 = 0\" (a fifth of the bank).",
+    ),
     workers: int = typer.Option(min(2, os.cpu_count() or 1), "--workers", "-j", help="Worker processes."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show the progress bar."),
     report_only: bool = typer.Option(False, "--report-only", help="Only rewrite the report from episodes.jsonl."),
@@ -144,7 +149,7 @@ def evaluate(
             options = EvalOptions(
                 bank=bank, out=out, episodes=episodes, seed=seed, split=split, tasks=_split(tasks) or None,
                 scenes=_split(scenes) or None, methods=_split(methods) or None, backend=backend,
-                weights=_weights(backend_weights), workers=workers, progress=progress,
+                weights=_weights(backend_weights), workers=workers, progress=progress, bank_where=bank_where,
             )
             run_eval(options)
     except (FileNotFoundError, ValueError, KeyError) as exc:

@@ -165,10 +165,12 @@ class Runtime:
         weights: backend name → local weights path, for model backends.
         candidate_config: overrides of the grasp candidate sampler (a lighter budget than the runtime's
             default keeps an evaluation affordable on a laptop; see :data:`EVAL_CANDIDATES`).
+        where: SQL predicate on the bank's ``bank`` view: the methods retrieve from those triplets only (a
+            slice of the bank, e.g. for a bank-size sweep); the funnel still names every triplet's part.
     """
 
     def __init__(self, bank, backend: str | None = None, weights: dict[str, str] | None = None,
-                 candidate_config: dict | None = None, min_lift: float = 0.10) -> None:
+                 candidate_config: dict | None = None, min_lift: float = 0.10, where: str | None = None) -> None:
         from membank.bank import Bank
 
         self.bank = Bank.open(bank)
@@ -176,6 +178,7 @@ class Runtime:
         self.weights = dict(weights or {})
         self.candidate_config = dict(EVAL_CANDIDATES if candidate_config is None else candidate_config)
         self.min_lift = min_lift
+        self.where = where
         self._categories: dict[str, str] | None = None
         self._parts: dict[str, tuple[str | None, str | None]] | None = None
 
@@ -244,7 +247,7 @@ class Runtime:
         return DecideConfig(
             pointing=method.pointing, grasp_gesture=method.grasp_gesture, transfer=method.transfer,
             rotation=method.rotation, generator=method.generator, retrieval=retrieval, category=category,
-            backend=method.backend or self.backend or DecideConfig.backend, weights=self.weights,
+            where=self.where, backend=method.backend or self.backend or DecideConfig.backend, weights=self.weights,
             tta=method.tta, attention_sigma=ATTENTION_SIGMA,
             candidate_config=self.candidates_config(prep.candidate_seed), **extra,
         )

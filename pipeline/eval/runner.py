@@ -164,6 +164,7 @@ class EvalOptions:
     workers: int = 1
     progress: bool = True
     tasks_csv: Path | None = None
+    bank_where: str | None = None
 
     @property
     def first_seed(self) -> int:
@@ -176,14 +177,15 @@ class EvalOptions:
         return SEED_SPLITS[self.split] + self.seed
 
 
-def _episode_runner(bank: str, backend: str | None, weights: dict[str, str], tasks_csv: str | None) -> EpisodeRunner:
+def _episode_runner(bank: str, backend: str | None, weights: dict[str, str], tasks_csv: str | None,
+                    bank_where: str | None = None) -> EpisodeRunner:
     """Per worker: open the bank once, then prepare each episode and run its methods on it."""
     from pipeline.eval.episode import prepare_episode
     from pipeline.eval.methods import Runtime, run_methods
     from pipeline.eval.tasks import TASKS_CSV, load_tasks
 
     table = load_tasks(tasks_csv or TASKS_CSV)
-    runtime = Runtime(bank, backend, weights)
+    runtime = Runtime(bank, backend, weights, where=bank_where)
 
     def run(spec: EpisodeSpec, methods: Sequence[Method]) -> list[EpisodeRecord]:
         prep = prepare_episode(table[spec.task], spec.scene, spec.seed)
@@ -193,6 +195,19 @@ def _episode_runner(bank: str, backend: str | None, weights: dict[str, str], tas
             prep.close()
 
     return run
+
+
+def _check_same_bank_filter(options: EvalOptions) -> None:
+    """Records of one results folder come from one slice of the bank: resuming with another is refused."""
+    import json
+
+    previous = Path(options.out) / "report.json"
+    if not previous.exists():
+        return
+    before = json.loads(previous.read_text()).get("meta", {}).get("bank filter", "none")
+    if before != (options.bank_where or "none"):
+        raise ValueError(f"{options.out} holds episodes run with the bank filter {before!r}, not "
+                         f"{options.bank_where or 'none'!r}: use another --out")
 
 
 def run_eval(options: EvalOptions) -> dict:
@@ -211,14 +226,16 @@ def run_eval(options: EvalOptions) -> dict:
     methods = resolve_methods(options.methods or DEFAULT_METHODS, [b for b in options.weights if b != options.backend])
     first = options.first_seed
     suite = build_suite(tasks, options.scenes or SCENE_KINDS, options.episodes, first)
+    _check_same_bank_filter(options)
     store = RecordStore(options.out)
     work = plan(suite, methods, store.done())
     factory = partial(_episode_runner, str(options.bank), options.backend, dict(options.weights),
-                      str(options.tasks_csv) if options.tasks_csv else None)
+                      str(options.tasks_csv) if options.tasks_csv else None, options.bank_where)
     started = time.perf_counter()
     run_plan(work, factory, store, options.workers, options.progress)
     meta = {
         "bank": str(options.bank),
+        "bank filter": options.bank_where or "none",
         "split": options.split,
         "episodes per (task, scene)": options.episodes,
         "seeds": f"{first}…{first + options.episodes - 1}",

@@ -140,3 +140,35 @@ def test_label_parts_names_the_grasped_parts_for_the_funnel(tiny_bank, tmp_path)
     assert rows and all(part == read_truth(clips, clip)["grasped_part"] for clip, part in rows)
     again = CliRunner().invoke(app, ["synth", "label-parts", str(bank), "--clips", str(clips)])
     assert "0 triplets relabelled" in again.output
+
+
+def test_a_bank_filter_limits_what_the_methods_retrieve(tiny_bank):
+    everything = Runtime(tiny_bank)
+    categories = sorted({everything.triplet_part(i)[0] for i in _all_ids(everything)})
+    assert len(categories) == 2  # mug and hammer
+    kept = categories[0]
+    runtime = Runtime(tiny_bank, where=f"category = '{kept}'")
+    prep = prepare_episode(load_tasks()["mug.handle"], "single", 2)
+    try:
+        for name in ("full", "robo_abc"):
+            decided = runtime.decide(prep, METHODS[name])
+            assert decided.retrieved and all(runtime.triplet_part(i)[0] == kept for i in decided.retrieved)
+    finally:
+        prep.close()
+
+
+def _all_ids(runtime):
+    con = runtime.bank.connect()
+    try:
+        return [r[0] for r in con.execute("SELECT triplet_id FROM bank").fetchall()]
+    finally:
+        con.close()
+
+
+def test_resuming_with_another_bank_filter_is_refused(tiny_bank, tmp_path):
+    from pipeline.eval.runner import EvalOptions, run_eval
+
+    (tmp_path / "report.json").write_text('{"meta": {"bank filter": "hash(triplet_id) % 2 = 0"}}')
+    with pytest.raises(ValueError, match="bank filter"):
+        run_eval(EvalOptions(bank=tiny_bank, out=tmp_path, episodes=1, tasks=["mug.handle"], scenes=["single"],
+                             methods=["oracle"], progress=False))
