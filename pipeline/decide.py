@@ -174,17 +174,12 @@ _MEMORIES: dict[tuple, Memory] = {}
 
 
 def memory_for(bank: Bank | Memory, where: str | None = None, mirror: bool = True) -> Memory:
-    """The :class:`Memory` of a bank with a filter, built once per bank state (shards + curation log)."""
+    """The :class:`Memory` of a bank with a filter, built once per bank state (:meth:`Bank.state_key`)."""
     if isinstance(bank, Memory):
         if where:
             raise ValueError("SQL filters need a Bank; this Memory was built in memory")
         return bank
-    from membank.bank import CURATION_DIR
-
-    state = tuple(sorted(p.name for p in bank.shards())) + tuple(
-        sorted(p.name for p in (bank.location / CURATION_DIR).glob("*.parquet"))
-    )
-    key = (str(bank.location), state, where, mirror)
+    key = (str(bank.root), bank.state_key(), where, mirror)
     if key not in _MEMORIES:
         if len(_MEMORIES) >= 4:
             _MEMORIES.pop(next(iter(_MEMORIES)))

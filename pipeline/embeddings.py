@@ -94,11 +94,7 @@ def embed_bank(
     with (folder / LOCK_FILE).lock():
         parts = folder.glob(PART_GLOB)
         done = _ids_in(parts)
-        con = bank.connect()
-        try:
-            all_ids = [r[0] for r in con.execute("SELECT triplet_id FROM triplets ORDER BY triplet_id").fetchall()]
-        finally:
-            con.close()
+        all_ids = sorted(bank.select(("triplet_id",), curated=False).column("triplet_id").to_pylist())
         todo = [i for i in all_ids if i not in done]
         result = EmbedResult(0, len(all_ids) - len(todo), 0, str(folder), info.get("dim") if info else None)
         if not todo:
@@ -145,9 +141,7 @@ def _ids_in(parts) -> set[str]:
 
 def _embed_chunk(bank, ids: list[str], embedder, log: Callable[[str], None]) -> tuple[list[str], np.ndarray]:
     """Decode and embed one chunk; an undecodable row is logged and skipped, never fatal."""
-    from pipeline.retrieval import query_bank
-
-    table = query_bank(bank, ("triplet_id", "image", "object_mask"), ids=ids, view="triplets")
+    table = bank.select(("triplet_id", "image", "object_mask"), ids=ids, curated=False)
     kept, images, masks = [], [], []
     for tid, img, mask in zip(*(table.column(c).to_pylist() for c in ("triplet_id", "image", "object_mask")),
                               strict=True):

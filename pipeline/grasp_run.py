@@ -208,13 +208,10 @@ def decision_report(decision, pointed, obs: Observation, bank, config, options: 
 
 def retrieved_records(decision, bank, config) -> list[dict]:
     """The retrieved triplets, best first, with their scores and where they come from."""
-    from pipeline.retrieval import query_bank
-
     ids = list(decision.retrieved_ids)
     if not ids:
         return []
-    table = query_bank(bank, ["triplet_id", "source", "clip", "category", "task", "hand_side", "contact_frame"],
-                       ids=ids)
+    table = bank.select(["triplet_id", "source", "clip", "category", "task", "hand_side", "contact_frame"], ids=ids)
     meta = {row["triplet_id"]: row for row in table.to_pylist()}
     out = []
     for rank, tid in enumerate(ids):

@@ -31,7 +31,6 @@ if TYPE_CHECKING:
     from pipeline.features import ImageEmbedder
 
 GESTURE_DIM = hand.NUM_JOINTS * 3
-BANK_VIEW = "bank"
 
 # Columns of a memory entry that transfer needs, read only for the few retrieved rows.
 ENTRY_COLUMNS = ("triplet_id", "hand_side", "category", "gesture", "image", "object_mask", "contact_points")
@@ -103,7 +102,7 @@ class GestureIndex:
     @classmethod
     def from_bank(cls, bank: Bank, where: str | None = None, mirror: bool = True) -> GestureIndex:
         """From a bank's ``bank`` view (rejected triplets excluded), filtered by the SQL ``where`` in DuckDB."""
-        return cls.from_table(query_bank(bank, ("triplet_id", "hand_side", "gesture"), where), mirror)
+        return cls.from_table(bank.select(("triplet_id", "hand_side", "gesture"), where), mirror)
 
     def query_vector(self, query_keypoints: np.ndarray, side: HandSide) -> np.ndarray:
         """``(63,)`` float32 unit canonical vector of a query hand ``(21, 3)``."""
@@ -137,35 +136,6 @@ class GestureIndex:
         top = np.argpartition(-scores, k - 1)[:k] if k < len(scores) else np.arange(len(scores))
         top = top[np.lexsort((top, -scores[top]))]
         return self.ids[rows][top], scores[top]
-
-
-def query_bank(
-    bank: Bank,
-    columns: Sequence[str],
-    where: str | None = None,
-    ids: Sequence[str] | None = None,
-    view: str = BANK_VIEW,
-) -> pa.Table:
-    """Columns of a bank view (default ``bank``: curation applied) as Arrow, filtered in DuckDB by a SQL
-    predicate and/or a list of triplet ids."""
-    params: list = []
-    source = view
-    if ids is not None:
-        # A hash join on the id list, not a per-row list lookup: the list may hold the whole bank.
-        source = f"{view} SEMI JOIN (SELECT unnest(?::VARCHAR[]) AS _id) AS _ids ON {view}.triplet_id = _ids._id"
-        params.append(list(ids))
-    sql = f"SELECT {', '.join(columns)} FROM {source}" + (f" WHERE ({where})" if where else "")
-    import duckdb
-
-    con = bank.connect()
-    try:
-        return con.sql(sql, params=params).to_arrow_table()
-    except duckdb.Error as exc:
-        if where:
-            raise ValueError(f"bank filter {where!r} is not a valid SQL predicate on the bank view: {exc}") from exc
-        raise
-    finally:
-        con.close()
 
 
 @dataclass
@@ -210,7 +180,7 @@ def entries_from_table(table: pa.Table) -> list[MemoryEntry]:
 class Memory:
     """The memory bank as retrieval sees it: a gesture index, entries by id, and image embeddings.
 
-    Built from a :class:`membank.bank.Bank` (entries and precomputed embeddings are read through DuckDB
+    Built from a :class:`membank.bank.Bank` (entries and precomputed embeddings are read through its
     when asked for) or from in-memory :class:`MemoryEntry` objects (tests, notebooks).
     """
 
@@ -228,7 +198,7 @@ class Memory:
     @classmethod
     def from_bank(cls, bank: Bank, where: str | None = None, mirror: bool = True) -> Memory:
         """The filtered ``bank`` view read once: gestures indexed, crops and masks kept encoded."""
-        table = query_bank(bank, ENTRY_COLUMNS, where)
+        table = bank.select(ENTRY_COLUMNS, where)
         return cls(GestureIndex.from_table(table, mirror), bank=bank, table=table)
 
     @classmethod
@@ -254,7 +224,7 @@ class Memory:
         if missing:
             if self.bank is None:
                 raise KeyError(f"triplets not in memory: {missing[:5]}")
-            for e in entries_from_table(query_bank(self.bank, ENTRY_COLUMNS, ids=missing)):
+            for e in entries_from_table(self.bank.select(ENTRY_COLUMNS, ids=missing)):
                 self._entries[e.triplet_id] = e
             still = [i for i in missing if i not in self._entries]
             if still:
@@ -272,7 +242,8 @@ class Memory:
             cache = self._embeddings[embedder.name] = {}
             if self.bank is not None and embedder.name in self.bank.embedding_models():
                 # Every stored vector of the memory in one read, on the first use of this embedder.
-                cache.update(_stored_embeddings(self.bank, embedder.name, list(self.ids)))
+                stored_ids, vectors = self.bank.embeddings(embedder.name, ids=list(self.ids))
+                cache.update(zip(stored_ids, vectors, strict=True))
         todo = [i for i in ids if i not in cache]
         if todo:
             entries = self.entries(todo)
@@ -280,25 +251,6 @@ class Memory:
             cache.update(zip(todo, vectors, strict=True))
         out = np.stack([cache[i] for i in ids]) if ids else np.zeros((0, 0), np.float32)
         return out.astype(np.float32)
-
-
-def _stored_embeddings(bank: Bank, model: str, ids: Sequence[str]) -> dict[str, np.ndarray]:
-    view = "embeddings_" + "".join(c if c.isalnum() or c == "_" else "_" for c in model)
-    con = bank.connect()
-    try:
-        table = con.sql(
-            f'SELECT e.triplet_id, e.vector FROM "{view}" AS e SEMI JOIN (SELECT unnest(?::VARCHAR[]) AS _id) '
-            "AS _ids ON e.triplet_id = _ids._id",
-            params=[list(ids)],
-        ).to_arrow_table()
-    finally:
-        con.close()
-    if table.num_rows == 0:
-        return {}
-    # DuckDB may hand the column back as a variable-size list; every row has the same length.
-    flat = table.column("vector").combine_chunks().flatten().to_numpy(zero_copy_only=False)
-    vectors = flat.astype(np.float32).reshape(table.num_rows, -1)
-    return dict(zip(table.column("triplet_id").to_pylist(), vectors, strict=True))
 
 
 class ImageRanker:

@@ -92,11 +92,8 @@ def label_parts_command(
         b = Bank.open(bank)
     except (FileNotFoundError, ValueError) as exc:
         raise typer.BadParameter(str(exc), param_hint="BANK") from None
-    con = b.connect()
-    try:
-        rows = con.execute("SELECT triplet_id, clip, part FROM bank").fetchall()
-    finally:
-        con.close()
+    table = b.select(("triplet_id", "clip", "part"))
+    rows = zip(*(table.column(c).to_pylist() for c in ("triplet_id", "clip", "part")), strict=True)
     by_part: dict[str, list[str]] = defaultdict(list)
     composition: dict[tuple[str, str, str, str], int] = defaultdict(int)
     missing = 0

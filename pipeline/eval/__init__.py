@@ -11,5 +11,5 @@
 - :mod:`pipeline.eval.report`: SR/DTM tables, paired differences, the stage funnel.
 - :mod:`pipeline.eval.record`: the per-(episode, method) record and its JSONL store.
 
-``membank episode`` and ``membank eval`` (:mod:`pipeline.eval_cli`) are the verbs.
+``membank episode`` and ``membank eval`` (:mod:`pipeline.cli.eval`) are the verbs.
 """

@@ -185,12 +185,9 @@ class Runtime:
     def triplet_part(self, triplet_id: str) -> tuple[str | None, str | None]:
         """``(category, part)`` of a bank triplet (for the funnel; the decision never sees it)."""
         if self._parts is None:
-            con = self.bank.connect()
-            try:
-                rows = con.execute("SELECT triplet_id, category, part FROM bank").fetchall()
-            finally:
-                con.close()
-            self._parts = {r[0]: (r[1], r[2]) for r in rows}
+            table = self.bank.select(("triplet_id", "category", "part"))
+            ids, cats, parts = (table.column(c).to_pylist() for c in ("triplet_id", "category", "part"))
+            self._parts = {t: (c, p) for t, c, p in zip(ids, cats, parts, strict=True)}
         return self._parts.get(triplet_id, (None, None))
 
     def of_target_part(self, prep: PreparedEpisode, triplet_id: str | None) -> bool:
@@ -210,11 +207,7 @@ class Runtime:
         if self._categories is None:
             from pipeline.sim.catalog import categories
 
-            con = self.bank.connect()
-            try:
-                present = {r[0] for r in con.execute("SELECT DISTINCT category FROM bank").fetchall()}
-            finally:
-                con.close()
+            present = set(self.bank.select(("category",)).column("category").to_pylist())
             # The bank names a category by its HOI4D name, or by its id where the official table has no name.
             self._categories = {}
             for n, c in categories().items():

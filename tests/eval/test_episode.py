@@ -158,11 +158,7 @@ def test_a_bank_filter_limits_what_the_methods_retrieve(tiny_bank):
 
 
 def _all_ids(runtime):
-    con = runtime.bank.connect()
-    try:
-        return [r[0] for r in con.execute("SELECT triplet_id FROM bank").fetchall()]
-    finally:
-        con.close()
+    return runtime.bank.select(("triplet_id",)).column("triplet_id").to_pylist()
 
 
 def test_resuming_with_another_bank_filter_is_refused(tiny_bank, tmp_path):
