@@ -1,8 +1,9 @@
 """Where the contact point lands: C^T of the full decision vs the pointed point p* (the "w/o transfer" contact).
 
-Synthetic-world episodes (pipeline.sim: a rendered table scene, simulated pointing and grasp gestures with
-their default noise) of the tasks the generated bank covers; the bank holds ``--per-entry`` triplets per
-(category, part, grasp type) of pipeline.testing.runtime_data.BANK_ENTRIES, rendered from other instances.
+Evaluation episodes (pipeline.eval: a rendered table scene, the simulated person's pointing and grasp
+gestures as the runtime senses them) of the tasks the generated bank covers; the bank holds
+``--per-entry`` triplets per (category, part, grasp type) of pipeline.testing.runtime_data.BANK_ENTRIES,
+rendered from other instances.
 A contact counts when it lies on the intended part's pixels. Also prints the median seconds per stage.
 
     python benchmarks/contact.py [--episodes 8] [--per-entry 4] [--backend offline] [--scene clutter]
@@ -46,7 +47,9 @@ def main() -> None:
             for seed in range(args.episodes):
                 ep = prepare_episode(tasks[f"{category}.{part}"], args.scene, seed)
                 try:
-                    d = decide(ep.observation, ep.pointing, ep.grasp, bank,
+                    if ep.pointing.pose is None:  # the detector found no pointing hand
+                        raise PointingError(ep.pointing.why)
+                    d = decide(ep.observation, ep.pointing.pose, ep.grasp.pose, bank,
                                DecideConfig(generator=False, top_k=args.top_k, backend=args.backend))
                 except (PointingError, ValueError):
                     failed += 1

@@ -69,6 +69,9 @@ class DecideConfig:
         weights: backend name → local weights directory.
         device: torch device of model backends.
         restrict_to_mask: transfer only onto the target object's (estimated) mask.
+        transfer_radius: with pointing, transfer only onto the object's points within this distance (metres)
+            of p*: the pointing says where on the object, the memory refines the contact there. None: the
+            whole object.
         tta: Robo-ABC's 8-way source rotation/flip test-time augmentation.
         fuse: how the source's several contact points become one C^T ('median', 'mean', 'best').
         lam: λ of the selection rule.
@@ -94,6 +97,7 @@ class DecideConfig:
     weights: dict[str, str] = field(default_factory=dict)
     device: str = "cpu"
     restrict_to_mask: bool = True
+    transfer_radius: float | None = 0.02
     tta: bool = False
     fuse: Fuse = "median"
     lam: float = 1.0
@@ -290,6 +294,9 @@ def decide(
         decision.gesture_scores = [score_of[i] for i in ranked] if score_of is not None else None
         lap("image_retrieval")
         source = memory.entries([ranked[0]])[0]
+        near = None
+        if cfg.transfer_radius is not None and pointed is not None:
+            near = roi_mask & _within(crop_depth, pointed.roi_intrinsics, target_point, cfg.transfer_radius)
         result = transfer_points(
             ImageView(source.image, source.mask, category=source.category),
             source.contact_points,
@@ -297,6 +304,7 @@ def decide(
             matcher,
             restrict_to_mask=cfg.restrict_to_mask,
             tta=cfg.tta,
+            allowed=near,
         )
         offset = np.array(box[:2], dtype=np.float64)
         decision.source_id = source.triplet_id
@@ -364,6 +372,16 @@ def paste_mask(mask: np.ndarray, box: tuple[int, int, int, int], size: tuple[int
         return None
     full[iy0:iy1, ix0:ix1] = mask[iy0 - y0 : iy1 - y0, ix0 - x0 : ix1 - x0]
     return full if full.any() else None
+
+
+def _within(depth: np.ndarray, intrinsics, point: np.ndarray, radius: float) -> np.ndarray:
+    """``(h, w)`` bool pixels of ``depth`` (metres, with ``intrinsics``) whose 3D point lies within ``radius``
+    of ``point`` ``(3,)`` camera frame."""
+    from membank.camera import depth_to_points
+
+    pts = depth_to_points(depth, intrinsics, organised=True)
+    with np.errstate(invalid="ignore"):
+        return np.linalg.norm(pts - np.asarray(point, dtype=np.float64), axis=-1) <= radius
 
 
 def _nearest_on(mask: np.ndarray, pixel: np.ndarray) -> np.ndarray:

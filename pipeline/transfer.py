@@ -120,6 +120,7 @@ def transfer_points(
     matcher: DenseMatcher,
     restrict_to_mask: bool = True,
     tta: bool = False,
+    allowed: np.ndarray | None = None,
 ) -> TransferResult:
     """Transfer source contact points onto the target image.
 
@@ -130,6 +131,8 @@ def transfer_points(
         matcher: a dense backend (:mod:`pipeline.features`).
         restrict_to_mask: take the argmax only inside the target object mask (if any is known).
         tta: try Robo-ABC's 8 source rotations/flips and keep the most confident.
+        allowed: ``(H, W)`` bool target pixels the argmax is restricted to instead of the object mask (e.g.
+            the part of it near the pointed point); the mask still drives the matcher's registration.
 
     Returns:
         :class:`TransferResult` in target-crop pixels.
@@ -146,14 +149,14 @@ def transfer_points(
     for name, flip, k in variants:
         view, vpts = augment(source, pts, flip, k)
         src_f, tgt_f = matcher.dense_pair(view, target)
-        allowed = None
-        if restrict_to_mask:
+        region = allowed if allowed is not None and allowed.any() else None
+        if region is None and restrict_to_mask:
             mask = target.mask if target.mask is not None else tgt_f.mask
             if mask is not None and mask.any():
-                allowed = mask
+                region = mask
         maps = cosine_maps(src_f.sample(vpts), tgt_f)
-        found, conf = _argmax_points(maps, allowed)
-        result = TransferResult(found, conf, name, allowed is not None, dict(tgt_f.extras))
+        found, conf = _argmax_points(maps, region)
+        result = TransferResult(found, conf, name, region is not None, dict(tgt_f.extras))
         if best is None or result.confidence.mean() > best.confidence.mean():
             best = result
     return best

@@ -81,6 +81,17 @@ def test_without_transfer_the_pointed_point(bank, episode):
     assert any("transfer" in n for n in d.notes)
 
 
+def test_transfer_radius_keeps_the_contact_near_the_pointed_point(bank, episode):
+    cfg = DecideConfig(generator=False, transfer_radius=0.02)
+    d = decide(episode.observation, episode.pointing, episode.grasp, bank, cfg)
+    assert np.linalg.norm(d.contact_point - d.target_point) <= 0.02 + 0.005  # + the 3-pixel depth read-out
+    assert d.source_id is not None and d.transferred_points is not None
+    # Transferred points are nearest-feature matches inside the neighbourhood, on the object's mask.
+    x0, y0, _, _ = d.roi_box
+    for u, v in np.round(d.transferred_points).astype(int):
+        assert d.roi_mask[v - y0, u - x0]
+
+
 def test_without_pointing_the_whole_image(bank, episode):
     cfg = DecideConfig(pointing=False, generator=False)
     d = decide(episode.observation, episode.pointing, episode.grasp, bank, cfg)
