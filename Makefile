@@ -32,7 +32,7 @@ test: $(STAMP)
 
 # The grasp benchmark (docs/evaluation.md): its bank, then the ten-method suite on the test seeds.
 BENCH   ?= build
-METHODS := full,no_pointing,no_transfer,no_rotation,no_grasp_gesture,no_generator,robo_abc,ram,random_point,oracle
+METHODS := full,no_pointing,no_transfer,no_rotation,paper_rotation,no_grasp_gesture,no_generator,robo_abc,ram,random_point,oracle
 MEMBANK := $(VENV)/bin/membank
 
 benchmark-eval: $(STAMP)

@@ -3,9 +3,17 @@
     observation + pointing gesture ──► locate_target ──► ROI crop I^T (+ object mask estimate)
     grasp gesture ──► GestureIndex top-K ──► ImageRanker top-1 ──► source (I^S, C^S)
     (I^S, C^S), I^T ──► transfer_points ──► C^T (crop px → image px) ──► C^T 3D (depth + intrinsics)
-    grasp gesture ──► hand_rotation ──► R_h
-    generator on:  generate_candidates(attention at C^T) ──► select_grasp(argmax s_i − λ‖I − R_hᵀR_i‖_F)
+    grasp gesture ──► hand_closing ──► closing axis c_h (and hand_rotation ──► R_h, the paper's mapping)
+    generator on:  generate_candidates(attention at C^T) ──► select_grasp(argmax s_i − λ_c(1 − |c_h·y_i|))
+                   (rotation_mapping='paper': argmax s_i − λ‖I − R_hᵀR_i‖_F, the paper's eq. 4)
     generator off: direct_grasp(C^T, R_h)
+
+Why the closing axis and not R_h by default: the paper's R_h takes the approach from the hand (towards the
+index tip), but a person shows a grasp reaching in along their own arm, from where they stand; the robot
+across the table reaches in another way, and copying the hand's approach sent it into approaches it
+cannot carry out. The closing axis (how the part is squeezed) is the object's, not the arm's. On the
+evaluation's dev episodes (seeds 0–3, 34 with candidates) the same candidates ranked by the paper's eq. 4
+succeeded in 14, by score alone in 19, by the closing axis in 20 (λ_c = 0.3; 18 with λ_c = 1).
 
 Every stage can be switched off for the paper's ablations (:class:`DecideConfig`):
 
@@ -35,7 +43,7 @@ from pipeline.features.base import ImageView
 from pipeline.grasp import DIRECT_WIDTH, Grasp, contact_point_3d, direct_grasp, select_grasp
 from pipeline.observation import HandPose, Observation
 from pipeline.retrieval import ImageRanker, Memory
-from pipeline.rotation import hand_rotation
+from pipeline.rotation import hand_closing, hand_rotation
 from pipeline.transfer import Fuse, transfer_points
 
 if TYPE_CHECKING:
@@ -74,7 +82,10 @@ class DecideConfig:
             whole object.
         tta: Robo-ABC's 8-way source rotation/flip test-time augmentation.
         fuse: how the source's several contact points become one C^T ('median', 'mean', 'best').
-        lam: λ of the selection rule.
+        rotation_mapping: 'closing' (rank candidates by the gesture's closing axis, :func:`pipeline.rotation.
+            hand_closing`, weight ``lam_closing``) or 'paper' (the paper's R_h in eq. 4, weight ``lam``).
+        lam: λ of the paper's selection rule.
+        lam_closing: λ_c of the closing-axis rule (chosen on the evaluation's dev episodes).
         attention_sigma: σ (metres) of the Gaussian attention around C^T passed to the generator.
         seed_on_target: let the generator seed grasps only on the target object's estimated mask.
         direct_width, direct_inset: opening and inset of the direct pose (see :func:`direct_grasp`).
@@ -100,7 +111,9 @@ class DecideConfig:
     transfer_radius: float | None = 0.02
     tta: bool = False
     fuse: Fuse = "median"
+    rotation_mapping: Literal["closing", "paper"] = "closing"
     lam: float = 1.0
+    lam_closing: float = 0.3
     attention_sigma: float = 0.03
     seed_on_target: bool = True
     direct_width: float = DIRECT_WIDTH
@@ -116,6 +129,8 @@ class DecideConfig:
             raise ValueError("retrieval='category' needs the target's category (DecideConfig.category)")
         if self.top_k < 1:
             raise ValueError(f"top_k must be at least 1, got {self.top_k}")
+        if self.rotation_mapping not in ("closing", "paper"):
+            raise ValueError(f"rotation_mapping must be 'closing' or 'paper', got {self.rotation_mapping!r}")
 
     @property
     def embedder_name(self) -> str:
@@ -138,7 +153,8 @@ class Decision:
         source_points: ``(k, 2)`` C^S in source-crop pixels; ``transferred_points`` ``(k, 2)`` their
             transfers in image pixels, ``transfer_confidence`` ``(k,)`` max cosines.
         contact_pixel, contact_point: C^T in image pixels ``(2,)`` and camera frame ``(3,)``.
-        R_h: ``(3, 3)`` gripper orientation from the grasp gesture, or None.
+        R_h: ``(3, 3)`` gripper orientation from the grasp gesture (the paper's mapping), or None.
+        closing: ``(3,)`` the gesture's closing axis when the selection ranks by it, or None.
         candidates: generator grasps (camera frame, best score first); ``chosen_index`` the one selected.
         grasp: the chosen grasp (camera frame), or None when nothing could be proposed.
         timings: seconds per stage. backend: 'embedder/matcher' names actually used. notes: what was
@@ -160,6 +176,7 @@ class Decision:
     contact_pixel: np.ndarray | None = None
     contact_point: np.ndarray | None = None
     R_h: np.ndarray | None = None
+    closing: np.ndarray | None = None
     candidates: list[Grasp] = field(default_factory=list)
     chosen_index: int | None = None
     grasp: Grasp | None = None
@@ -332,6 +349,8 @@ def decide(
     # --- rotation mapping
     if cfg.rotation and use_gesture:
         decision.R_h = hand_rotation(grasp_gesture.keypoints_3d, grasp_gesture.side)
+        if cfg.rotation_mapping == "closing":
+            decision.closing = hand_closing(grasp_gesture.keypoints_3d, grasp_gesture.side)
     elif not cfg.rotation:
         notes.append("no rotation mapping")
     lap("rotation")
@@ -349,7 +368,11 @@ def decide(
         )
         if decision.candidates:
             # The generator already weighted its scores by the Gaussian attention around C^T.
-            decision.chosen_index, decision.grasp = select_grasp(decision.candidates, decision.R_h, cfg.lam)
+            if decision.closing is not None:
+                decision.chosen_index, decision.grasp = select_grasp(
+                    decision.candidates, None, cfg.lam_closing, closing=decision.closing)
+            else:
+                decision.chosen_index, decision.grasp = select_grasp(decision.candidates, decision.R_h, cfg.lam)
         elif cfg.direct_fallback:
             notes.append("the generator found no candidate: direct pose instead")
         else:

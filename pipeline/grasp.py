@@ -228,18 +228,29 @@ def gaussian_attention(points: np.ndarray, center: np.ndarray, sigma: float) -> 
     return np.exp(-np.sum((p - c) ** 2, axis=-1) / (2.0 * sigma**2))
 
 
+def closing_deviation(closing: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """``1 − |c · y_i|``: how far each grasp's closing axis (column 1 of ``R`` ``(..., 3, 3)``) turns from
+    the axis ``closing`` ``(3,)``, in [0, 1]; a grasp and its 180° twin score the same."""
+    c = np.asarray(closing, dtype=np.float64)
+    return 1.0 - np.abs(np.asarray(R)[..., :, 1] @ (c / np.linalg.norm(c)))
+
+
 def selection_scores(
     candidates: list[Grasp],
     R_h: np.ndarray | None,
     lam: float,
     attention_center: np.ndarray | None = None,
     attention_sigma: float | None = None,
+    closing: np.ndarray | None = None,
 ) -> np.ndarray:
     """``s_i − λ‖I − R_hᵀ R_i‖_F`` of each candidate (180° twins equal), see :func:`select_grasp`.
 
     With an attention centre, ``s_i`` is the candidate's score times its Gaussian attention weight.
-    Without ``R_h`` (the "w/o rotation mapping" ablation) the orientation term is dropped.
+    With ``closing`` ``(3,)`` instead of ``R_h``, the orientation term is λ·:func:`closing_deviation`.
+    Without either (the "w/o rotation mapping" ablation) the orientation term is dropped.
     """
+    if R_h is not None and closing is not None:
+        raise ValueError("selection takes an orientation R_h or a closing axis, not both")
     if not candidates:
         return np.zeros(0)
     s = np.array([g.score for g in candidates], dtype=np.float64)
@@ -249,6 +260,8 @@ def selection_scores(
         s = s * gaussian_attention(np.stack([g.t for g in candidates]), attention_center, attention_sigma)
     if R_h is not None and lam != 0:
         s = s - lam * frobenius_deviation(np.asarray(R_h), np.stack([g.R for g in candidates]))
+    if closing is not None and lam != 0:
+        s = s - lam * closing_deviation(closing, np.stack([g.R for g in candidates]))
     return s
 
 
@@ -258,6 +271,7 @@ def select_grasp(
     lam: float = 1.0,
     attention_center: np.ndarray | None = None,
     attention_sigma: float | None = None,
+    closing: np.ndarray | None = None,
 ) -> tuple[int, Grasp]:
     """G* = argmax_i ``s_i − λ‖I − R_hᵀ R_i‖_F`` (paper eq. 4), the 180° twin about the approach counted equal.
 
@@ -266,6 +280,7 @@ def select_grasp(
         R_h: ``(3, 3)`` desired orientation, or None to rank by score alone.
         lam: λ, weight of the orientation deviation (which lies in [0, 2√2]) against the score.
         attention_center, attention_sigma: optional Gaussian attention around C^T (metres, camera frame).
+        closing: ``(3,)`` a closing axis to rank by instead of ``R_h`` (:func:`closing_deviation`).
 
     Returns:
         ``(index, grasp)`` where ``grasp`` is the chosen candidate, turned into whichever of itself and its
@@ -274,7 +289,7 @@ def select_grasp(
     """
     if not candidates:
         raise ValueError("select_grasp got no candidate grasps")
-    i = int(np.argmax(selection_scores(candidates, R_h, lam, attention_center, attention_sigma)))
+    i = int(np.argmax(selection_scores(candidates, R_h, lam, attention_center, attention_sigma, closing)))
     g = candidates[i]
     if R_h is not None:
         twin = g.twin()

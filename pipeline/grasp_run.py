@@ -193,6 +193,7 @@ def decision_report(decision, pointed, obs: Observation, bank, config, options: 
         "contact_pixel": _list(decision.contact_pixel),
         "contact_point": _list(decision.contact_point),
         "R_h": _list(decision.R_h),
+        "closing": _list(decision.closing),
         "candidates": len(decision.candidates),
         "chosen_index": decision.chosen_index,
         "timings": timings,

@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from membank.hand import HAND_SIDES, INDEX_MCP, INDEX_TIP, JOINT_NAMES, THUMB_MCP, HandSide, validate
+from membank.hand import HAND_SIDES, INDEX_MCP, INDEX_TIP, JOINT_NAMES, PINKY_MCP, THUMB_MCP, WRIST, HandSide, validate
 
 # Below this, a reference length or the sine between the reference directions counts as zero (relative to
 # the hand's own size, so it works in any unit).
@@ -98,3 +98,37 @@ def hand_rotation(keypoints_3d: np.ndarray, side: HandSide) -> np.ndarray:
     axes = hand_axes(keypoints_3d)
     approach, closing = axes[:, 1], axes[:, 0]
     return np.stack([approach, closing, np.cross(approach, closing)], axis=1)
+
+
+def hand_closing(keypoints_3d: np.ndarray, side: HandSide) -> np.ndarray:
+    """The closing axis a grasp gesture asks for: ``(3,)`` float64 unit, camera frame (its sign is arbitrary:
+    a parallel-jaw grasp and its 180° twin are one grasp).
+
+    The direction in the palm's plane across the knuckle line (index MCP → pinky MCP): a hand holding a
+    handle, a bar or a body has it along its knuckles (the palm's long crease), and two jaws squeeze it
+    across. Unlike :func:`hand_rotation` this says nothing about the approach: a person showing a grasp
+    from where they stand reaches in along their own arm, which the robot's arm across the table does not
+    share; the approach is left to the grasp generator and the arm.
+
+    Args:
+        keypoints_3d: ``(21, 3)`` joints of the grasp gesture, camera frame, metres.
+        side: 'right' | 'left' (the axis is the same line for both; checked for consistency).
+
+    Raises:
+        ValueError: when the wrist, index MCP and pinky MCP coincide or are collinear.
+    """
+    if side not in HAND_SIDES:
+        raise ValueError(f"hand side must be 'right' or 'left', got {side!r}")
+    kp = validate(keypoints_3d)
+    if kp.shape != (21, 3):
+        raise ValueError(f"hand_closing needs one hand's (21, 3) 3D keypoints, got {kp.shape}")
+    knuckles = kp[PINKY_MCP] - kp[INDEX_MCP]
+    normal = np.cross(kp[INDEX_MCP] - kp[WRIST], kp[PINKY_MCP] - kp[WRIST])
+    across = np.cross(knuckles, normal)
+    size = max(np.linalg.norm(kp - kp.mean(axis=0), axis=1).max(), np.finfo(float).tiny)
+    if np.linalg.norm(across) <= (_DEGENERATE_REL_EPS * size) ** 3:
+        raise ValueError(
+            f"degenerate grasp gesture: {JOINT_NAMES[WRIST]}, {JOINT_NAMES[INDEX_MCP]} and "
+            f"{JOINT_NAMES[PINKY_MCP]} are collinear; cannot define the palm"
+        )
+    return across / np.linalg.norm(across)

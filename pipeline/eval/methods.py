@@ -48,6 +48,7 @@ class Method:
             'oracle' (the true target point and intended orientation).
         backend: feature backend; None = the run's default.
         tta, fuse: transfer options (Robo-ABC: 8-way test-time augmentation, points averaged).
+        rotation_mapping: how the grasp gesture ranks candidates ('closing' | 'paper'); None = the runtime's.
     """
 
     name: str
@@ -62,6 +63,7 @@ class Method:
     backend: str | None = None
     tta: bool = False
     fuse: str | None = None
+    rotation_mapping: str | None = None
 
 
 METHODS: dict[str, Method] = {
@@ -71,6 +73,7 @@ METHODS: dict[str, Method] = {
         Method("no_pointing", "w/o pointing gesture", "ablation", pointing=False),
         Method("no_transfer", "w/o affordance transfer", "ablation", transfer=False),
         Method("no_rotation", "w/o rotation mapping", "ablation", rotation=False),
+        Method("paper_rotation", "Full pipeline, the paper's R_h in eq. 4", "ablation", rotation_mapping="paper"),
         Method("no_grasp_gesture", "w/o grasp gesture", "ablation", grasp_gesture=False, rotation=False),
         Method("no_generator", "w/o grasp generator", "ablation", generator=False),
         Method("robo_abc", "Robo-ABC-style (image retrieval only)", "baseline", grasp_gesture=False,
@@ -237,6 +240,8 @@ class Runtime:
             if category is None:
                 retrieval = "image"
         extra = {"fuse": method.fuse} if method.fuse else {}
+        if method.rotation_mapping:
+            extra["rotation_mapping"] = method.rotation_mapping
         return DecideConfig(
             pointing=method.pointing, grasp_gesture=method.grasp_gesture, transfer=method.transfer,
             rotation=method.rotation, generator=method.generator, retrieval=retrieval, category=category,

@@ -5,9 +5,9 @@ import pytest
 
 from pipeline.candidates import CandidateConfig
 from pipeline.decide import VIEW_ALIGNED, DecideConfig, decide
-from pipeline.grasp import frobenius_deviation
+from pipeline.grasp import closing_deviation, frobenius_deviation
 from pipeline.retrieval import Memory, entries_from_table
-from pipeline.rotation import hand_rotation
+from pipeline.rotation import hand_closing, hand_rotation
 from pipeline.testing.runtime_data import build_bank, triplet_rows
 
 LIGHT = CandidateConfig(num_seeds=16, approach_azimuths=4, num_angles=6, depths=(0.015, 0.03))
@@ -54,9 +54,11 @@ def test_full_pipeline(bank, episode):
     u, v = np.round(d.contact_pixel).astype(int)
     assert episode.part_mask[v, u]  # C^T lands on the handle the person meant
     np.testing.assert_allclose(d.R_h, hand_rotation(episode.grasp.keypoints_3d, episode.grasp.side))
+    np.testing.assert_allclose(d.closing, hand_closing(episode.grasp.keypoints_3d, episode.grasp.side))
     assert d.candidates and np.allclose(d.grasp.t, d.candidates[d.chosen_index].t)
-    devs = frobenius_deviation(d.R_h, np.stack([c.R for c in d.candidates]))
-    best = np.argmax([c.score for c in d.candidates] - 1.0 * devs)
+    # The default ranks by the gesture's closing axis: s_i − λ_c (1 − |c_h · y_i|).
+    devs = closing_deviation(d.closing, np.stack([c.R for c in d.candidates]))
+    best = np.argmax([c.score for c in d.candidates] - cfg.lam_closing * devs)
     assert d.chosen_index == best
     assert d.backend == "offline/offline" and not d.notes
     assert tuple(d.pointed.roi_box) == d.roi_box
@@ -64,6 +66,16 @@ def test_full_pipeline(bank, episode):
     x0, y0, x1, y1 = d.roi_box
     assert x0 <= d.transferred_points[:, 0].min() and d.transferred_points[:, 0].max() < x1
     assert d.roi_mask[v - y0, u - x0]  # C^T is on the target object found under the pointed pixel
+
+
+def test_the_papers_rotation_rule_ranks_by_eq_4(bank, episode):
+    cfg = DecideConfig(candidate_config=LIGHT, top_k=3, rotation_mapping="paper")
+    d = decide(episode.observation, episode.pointing, episode.grasp, bank, cfg)
+    assert d.closing is None and d.candidates
+    devs = frobenius_deviation(d.R_h, np.stack([c.R for c in d.candidates]))
+    assert d.chosen_index == np.argmax([c.score for c in d.candidates] - cfg.lam * devs)
+    with pytest.raises(ValueError, match="rotation_mapping"):
+        DecideConfig(rotation_mapping="wrist")
 
 
 def test_without_generator_the_direct_pose(bank, episode):

@@ -81,3 +81,16 @@ def test_direct_grasp_and_lifting():
         contact_point_3d(np.array([70.0, 1.0]), depth, K)
     with pytest.raises(ValueError, match="no valid depth"):
         contact_point_3d(np.array([3.0, 3.0]), np.zeros((48, 64)), K)
+
+
+def test_a_closing_axis_ranks_by_how_far_the_jaws_turn_from_it():
+    from pipeline.grasp import closing_deviation
+
+    turned = [Rotation.from_rotvec([a, 0.0, 0.0]).as_matrix() for a in (0.0, np.pi / 3, np.pi / 2)]
+    grasps = [Grasp([0, 0, 0.5], R, 0.05, score=s) for R, s in zip(turned, (0.5, 0.6, 0.9), strict=True)]
+    c = np.array([0.0, 1.0, 0.0])  # the closing axis of the unturned grasp (column 1)
+    np.testing.assert_allclose(closing_deviation(c, np.stack(turned)), [0.0, 0.5, 1.0], atol=1e-12)
+    assert select_grasp(grasps, None, 1.0, closing=c)[0] == 0  # 0.5 − 0 beats 0.6 − 0.5 and 0.9 − 1
+    assert select_grasp(grasps, None, 0.1, closing=-c)[0] == 2  # the sign is arbitrary; a small λ_c yields
+    with pytest.raises(ValueError, match="not both"):
+        select_grasp(grasps, turned[0], 1.0, closing=c)

@@ -3,7 +3,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from membank.hand import INDEX_MCP, INDEX_TIP, THUMB_MCP, mirror
-from pipeline.rotation import hand_axes, hand_rotation
+from pipeline.rotation import hand_axes, hand_closing, hand_rotation
 from pipeline.testing.runtime_data import pinch, random_hands
 
 
@@ -58,3 +58,35 @@ def test_degenerate_gestures_are_clear_errors():
         hand_rotation(nan, "left")
     with pytest.raises(ValueError, match="side"):
         hand_rotation(kp, "both")
+
+
+def test_closing_axis_runs_across_the_knuckles_in_the_palm():
+    from membank.hand import PINKY_MCP, WRIST
+
+    for kp in random_hands(10, seed=3):
+        c = hand_closing(kp, "right")
+        assert np.linalg.norm(c) == pytest.approx(1.0)
+        assert abs(c @ (kp[PINKY_MCP] - kp[INDEX_MCP])) < 1e-9  # across the knuckle line
+        normal = np.cross(kp[INDEX_MCP] - kp[WRIST], kp[PINKY_MCP] - kp[WRIST])
+        assert abs(c @ normal) < 1e-9  # in the palm's plane
+
+
+def test_closing_axis_is_equivariant_and_the_same_line_for_a_mirrored_hand():
+    M = np.diag([-1.0, 1.0, 1.0])
+    for i, kp in enumerate(random_hands(10, seed=4)):
+        Q = Rotation.random(random_state=i).as_matrix()
+        c = hand_closing(kp, "right")
+        assert abs(hand_closing(kp @ Q.T - 0.2, "right") @ (Q @ c)) == pytest.approx(1.0)
+        assert abs(hand_closing(mirror(kp), "left") @ (M @ c)) == pytest.approx(1.0)
+
+
+def test_degenerate_palm_is_a_clear_error():
+    from membank.hand import PINKY_MCP, WRIST
+
+    kp = pinch()
+    flat = kp.copy()
+    flat[PINKY_MCP] = kp[WRIST] + 2 * (kp[INDEX_MCP] - kp[WRIST])
+    with pytest.raises(ValueError, match="collinear"):
+        hand_closing(flat, "right")
+    with pytest.raises(ValueError, match="side"):
+        hand_closing(kp, "both")
