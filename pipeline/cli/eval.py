@@ -122,6 +122,11 @@ def evaluate(
         help="NAME=PATH of local model weights; each named backend also gets a full-pipeline row "
         "(the paper's SD → SD-DINOv2 → CLIP rows), e.g. clip=/models/clip-vit-base-patch32.",
     ),
+    embedder: str | None = typer.Option(
+        None, "--embedder",
+        help="Image-ranking backend of every row (e.g. clip, as the paper ranks with CLIP whatever transfers; "
+        "its weights come from --backend-weights). Default: each row's own backend if it embeds, else offline.",
+    ),
     bank_where: str | None = typer.Option(
         None, "--bank-where",
         help="Retrieve only from the triplets passing this SQL predicate on the bank's `bank` view, e.g. a "
@@ -150,6 +155,7 @@ def evaluate(
                 bank=bank, out=out, episodes=episodes, seed=seed, split=split, tasks=_split(tasks) or None,
                 scenes=_split(scenes) or None, methods=_split(methods) or None, backend=backend,
                 weights=_weights(backend_weights), workers=workers, progress=progress, bank_where=bank_where,
+                embedder=embedder,
             )
             run_eval(options)
     except (FileNotFoundError, ValueError, KeyError) as exc:

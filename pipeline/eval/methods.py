@@ -168,12 +168,15 @@ class Runtime:
         weights: backend name → local weights path, for model backends.
         candidate_config: overrides of the grasp candidate sampler (a lighter budget than the runtime's
             default keeps an evaluation affordable on a laptop; see :data:`EVAL_CANDIDATES`).
+        embedder: the image-ranking backend of every row (the paper ranks with CLIP whatever transfers);
+            None = each row's own (:attr:`pipeline.decide.DecideConfig.embedder_name`).
         where: SQL predicate on the bank's ``bank`` view: the methods retrieve from those triplets only (a
             slice of the bank, e.g. for a bank-size sweep); the funnel still names every triplet's part.
     """
 
     def __init__(self, bank, backend: str | None = None, weights: dict[str, str] | None = None,
-                 candidate_config: dict | None = None, min_lift: float = 0.10, where: str | None = None) -> None:
+                 candidate_config: dict | None = None, min_lift: float = 0.10, where: str | None = None,
+                 embedder: str | None = None) -> None:
         from membank.bank import Bank
 
         self.bank = Bank.open(bank)
@@ -182,6 +185,7 @@ class Runtime:
         self.candidate_config = dict(EVAL_CANDIDATES if candidate_config is None else candidate_config)
         self.min_lift = min_lift
         self.where = where
+        self.embedder = embedder
         self._categories: dict[str, str] | None = None
         self._parts: dict[str, tuple[str | None, str | None]] | None = None
 
@@ -245,7 +249,8 @@ class Runtime:
         return DecideConfig(
             pointing=method.pointing, grasp_gesture=method.grasp_gesture, transfer=method.transfer,
             rotation=method.rotation, generator=method.generator, retrieval=retrieval, category=category,
-            where=self.where, backend=method.backend or self.backend or DecideConfig.backend, weights=self.weights,
+            where=self.where, embedder=self.embedder,
+            backend=method.backend or self.backend or DecideConfig.backend, weights=self.weights,
             tta=method.tta, attention_sigma=ATTENTION_SIGMA,
             candidate_config=self.candidates_config(prep.candidate_seed), **extra,
         )

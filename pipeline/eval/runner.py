@@ -160,6 +160,7 @@ class EvalOptions:
     scenes: list[str] | None = None
     methods: list[str] | None = None
     backend: str | None = None
+    embedder: str | None = None
     weights: dict[str, str] = field(default_factory=dict)
     workers: int = 1
     progress: bool = True
@@ -178,14 +179,14 @@ class EvalOptions:
 
 
 def _episode_runner(bank: str, backend: str | None, weights: dict[str, str], tasks_csv: str | None,
-                    bank_where: str | None = None) -> EpisodeRunner:
+                    bank_where: str | None = None, embedder: str | None = None) -> EpisodeRunner:
     """Per worker: open the bank once, then prepare each episode and run its methods on it."""
     from pipeline.eval.episode import prepare_episode
     from pipeline.eval.methods import Runtime, run_methods
     from pipeline.eval.tasks import TASKS_CSV, load_tasks
 
     table = load_tasks(tasks_csv or TASKS_CSV)
-    runtime = Runtime(bank, backend, weights, where=bank_where)
+    runtime = Runtime(bank, backend, weights, where=bank_where, embedder=embedder)
 
     def run(spec: EpisodeSpec, methods: Sequence[Method]) -> list[EpisodeRecord]:
         prep = prepare_episode(table[spec.task], spec.scene, spec.seed)
@@ -230,7 +231,7 @@ def run_eval(options: EvalOptions) -> dict:
     store = RecordStore(options.out)
     work = plan(suite, methods, store.done())
     factory = partial(_episode_runner, str(options.bank), options.backend, dict(options.weights),
-                      str(options.tasks_csv) if options.tasks_csv else None, options.bank_where)
+                      str(options.tasks_csv) if options.tasks_csv else None, options.bank_where, options.embedder)
     started = time.perf_counter()
     run_plan(work, factory, store, options.workers, options.progress)
     meta = {
@@ -242,6 +243,7 @@ def run_eval(options: EvalOptions) -> dict:
         "tasks": len(tasks),
         "scenes": ",".join(options.scenes or SCENE_KINDS),
         "backend": options.backend or "default",
+        "ranking embedder": options.embedder or "each row's own",
         "workers": options.workers,
         "runs this call": work.runs,
         "wall s this call": round(time.perf_counter() - started, 1),

@@ -116,6 +116,12 @@ def test_methods_map_onto_decide_configs(tiny_bank):
     # A category the bank lacks (unseen): RAM falls back to image retrieval over the whole bank.
     unseen = rt.decide_config(SimpleNamespace(task=tasks["pan.handle"], candidate_seed=0), METHODS["ram"])
     assert unseen.retrieval == "image" and unseen.category is None
+    assert by["full"].rotation_mapping == "closing" and by["paper_rotation"].rotation_mapping == "paper"
+    assert by["backend:clip"].embedder_name == "clip" and by["full"].embedder_name == "offline"
+    # The paper ranks with CLIP whatever transfers: one ranking embedder for every row.
+    ranked = Runtime(tiny_bank, weights={"clip": "/models/clip", "dift": "/models/sd"}, embedder="clip")
+    dift = ranked.decide_config(prep, resolve_methods(["backend:dift"])[0])
+    assert dift.backend == "dift" and dift.embedder_name == "clip"
 
 
 def test_label_parts_names_the_grasped_parts_for_the_funnel(tiny_bank, tmp_path):
