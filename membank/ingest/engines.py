@@ -32,7 +32,7 @@ class SerialEngine:
             yield fn(item)
 
     def close(self) -> None:
-        pass
+        """Nothing to release: no workers were started."""
 
 
 class ProcessPoolEngine:
