@@ -38,6 +38,7 @@ from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
+from membank.camera import depth_to_points
 from pipeline.features import load_embedder, load_matcher
 from pipeline.features.base import ImageView
 from pipeline.grasp import DIRECT_WIDTH, Grasp, contact_point_3d, direct_grasp, select_grasp
@@ -400,8 +401,6 @@ def paste_mask(mask: np.ndarray, box: tuple[int, int, int, int], size: tuple[int
 def _within(depth: np.ndarray, intrinsics, point: np.ndarray, radius: float) -> np.ndarray:
     """``(h, w)`` bool pixels of ``depth`` (metres, with ``intrinsics``) whose 3D point lies within ``radius``
     of ``point`` ``(3,)`` camera frame."""
-    from membank.camera import depth_to_points
-
     pts = depth_to_points(depth, intrinsics, organised=True)
     with np.errstate(invalid="ignore"):
         return np.linalg.norm(pts - np.asarray(point, dtype=np.float64), axis=-1) <= radius
