@@ -46,14 +46,32 @@ T_FLANGE_TCP = np.eye(4)
 T_FLANGE_TCP[2, 3] = WHEELTEC_120.tcp_offset
 
 
-def _axis_rotations(axes: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """``(..., 6, 3, 3)`` rotations about the fixed joint axes (6, 3) by angles ``q`` (..., 6) (Rodrigues)."""
-    k = axes
-    K = np.zeros((6, 3, 3))
-    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
-    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
+# Skew matrices K of the joint axes and their squares, for Rodrigues' R(q) = I + sin q K + (1 - cos q) K².
+_K = np.zeros((6, 3, 3))
+_K[:, 0, 1], _K[:, 0, 2], _K[:, 1, 2] = -JOINT_AXES[:, 2], JOINT_AXES[:, 1], -JOINT_AXES[:, 0]
+_K[:, 1, 0], _K[:, 2, 0], _K[:, 2, 1] = JOINT_AXES[:, 2], -JOINT_AXES[:, 1], JOINT_AXES[:, 0]
+_KK = _K @ _K
+_EYE6 = np.eye(6)
+
+
+def _chain(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rotations ``(..., 6, 3, 3)`` and origins ``(..., 6, 3)`` (base frame) of the frames after joints 1–6
+    for joint angles ``q`` (..., 6); entry 5 is the flange.
+
+    The forward kinematics of every solver iteration, so kept to as few array operations as the chain
+    allows: per joint one rotation product and one origin update, on the whole batch at once.
+    """
+    q = np.asarray(q, dtype=np.float64)
     s, c = np.sin(q)[..., None, None], np.cos(q)[..., None, None]
-    return np.eye(3) + s * K + (1.0 - c) * (K @ K)
+    rots = np.eye(3) + s * _K + (1.0 - c) * _KK
+    R = np.empty_like(rots)
+    p = np.empty(q.shape[:-1] + (6, 3))
+    R[..., 0, :, :] = rots[..., 0, :, :]
+    p[..., 0, :] = JOINT_ORIGINS[0]
+    for i in range(1, 6):
+        p[..., i, :] = p[..., i - 1, :] + R[..., i - 1, :, :] @ JOINT_ORIGINS[i]
+        R[..., i, :, :] = R[..., i - 1, :, :] @ rots[..., i, :, :]
+    return R, p
 
 
 def joint_frames(q: np.ndarray) -> np.ndarray:
@@ -62,19 +80,11 @@ def joint_frames(q: np.ndarray) -> np.ndarray:
     Entry i (i < 6) has its origin at joint i+1 and is rotated by q_1 … q_{i+1}; that joint's axis in the
     base frame is ``frame[:3, :3] @ JOINT_AXES[i]``.
     """
-    q = np.asarray(q, dtype=np.float64)
-    rots = _axis_rotations(JOINT_AXES, q)
-    lead = q.shape[:-1]
-    out = np.zeros((*lead, 7, 4, 4))
-    out[..., 3, 3] = 1.0
-    R = np.broadcast_to(np.eye(3), (*lead, 3, 3))
-    p = np.zeros((*lead, 3))
-    # Composing rotation and translation separately: the 4x4 products of tiny arrays cost more than this.
-    for i in range(6):
-        p = p + R @ JOINT_ORIGINS[i]
-        R = R @ rots[..., i, :, :]
-        out[..., i, :3, :3] = R
-        out[..., i, :3, 3] = p
+    R, p = _chain(q)
+    out = np.zeros((*R.shape[:-3], 7, 4, 4))
+    out[..., :6, :3, :3] = R
+    out[..., :6, :3, 3] = p
+    out[..., :6, 3, 3] = 1.0
     out[..., 6, :, :] = out[..., 5, :, :]
     return out
 
@@ -84,14 +94,23 @@ def forward_kinematics(q: np.ndarray) -> np.ndarray:
     return joint_frames(q)[..., 6, :, :]
 
 
+def _chain_jacobian(R: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """The flange's geometric Jacobian ``(..., 6, 6)`` from :func:`_chain`'s rotations and origins."""
+    axes = np.einsum("...ijk,ik->...ij", R, JOINT_AXES)  # (..., 6, 3) joint axes, base frame
+    d = p[..., 5:6, :] - p  # (..., 6, 3) joint origin → flange
+    a0, a1, a2 = axes[..., 0], axes[..., 1], axes[..., 2]
+    d0, d1, d2 = d[..., 0], d[..., 1], d[..., 2]
+    J = np.empty(axes.shape[:-2] + (6, 6))
+    J[..., 0, :] = a1 * d2 - a2 * d1
+    J[..., 1, :] = a2 * d0 - a0 * d2
+    J[..., 2, :] = a0 * d1 - a1 * d0
+    J[..., 3:, :] = np.swapaxes(axes, -1, -2)
+    return J
+
+
 def jacobian(q: np.ndarray) -> np.ndarray:
     """Geometric Jacobian of the flange, ``(..., 6, 6)``: rows (v_x, v_y, v_z, ω_x, ω_y, ω_z), base frame."""
-    F = joint_frames(q)
-    axes = np.einsum("...ijk,ik->...ij", F[..., :6, :3, :3], JOINT_AXES)
-    origins = F[..., :6, :3, 3]
-    p_end = F[..., 6, :3, 3][..., None, :]
-    Jv = np.cross(axes, p_end - origins)
-    return np.concatenate([np.swapaxes(Jv, -1, -2), np.swapaxes(axes, -1, -2)], axis=-2)
+    return _chain_jacobian(*_chain(q))
 
 
 def within_limits(q: np.ndarray, tol: float = 1e-9) -> np.ndarray:
@@ -103,7 +122,7 @@ def within_limits(q: np.ndarray, tol: float = 1e-9) -> np.ndarray:
 def _rotvec(R: np.ndarray) -> np.ndarray:
     """``(..., 3)`` rotation vectors of rotations ``R`` (..., 3, 3): the closed-form log map, with scipy's
     robust conversion only near 180° where the closed form loses precision."""
-    cos = np.clip((np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0)
+    cos = np.clip((R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2] - 1.0) / 2.0, -1.0, 1.0)
     angle = np.arccos(cos)
     skew = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], axis=-1)
     sin = np.sin(angle)
@@ -116,10 +135,11 @@ def _rotvec(R: np.ndarray) -> np.ndarray:
     return out
 
 
-def _pose_error(T_target: np.ndarray, T: np.ndarray) -> np.ndarray:
-    """``(..., 6)`` (position error, rotation-vector error) of ``T`` relative to ``T_target``, base frame."""
-    dp = T_target[..., :3, 3] - T[..., :3, 3]
-    R_err = T_target[..., :3, :3] @ np.swapaxes(T[..., :3, :3], -1, -2)
+def _pose_error(T_target: np.ndarray, R: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """``(..., 6)`` (position error, rotation-vector error), base frame, of the flange at rotation ``R``
+    (..., 3, 3) and position ``p`` (..., 3) relative to ``T_target`` ((4, 4) or (..., 4, 4))."""
+    dp = T_target[..., :3, 3] - p
+    R_err = T_target[..., :3, :3] @ np.swapaxes(R, -1, -2)
     return np.concatenate([dp, _rotvec(R_err)], axis=-1)
 
 
@@ -142,12 +162,14 @@ def inverse_kinematics(
     """
     T_target = np.asarray(T_base_flange, dtype=np.float64)
     seed = HOME_Q if seed is None else np.clip(np.asarray(seed, dtype=np.float64), JOINT_LOWER, JOINT_UPPER)
-    q = _solve_batch(T_target, seed[None], max_iterations, position_tolerance, rotation_tolerance)
+    q, _ = _solve_batch(T_target, seed[None], max_iterations, position_tolerance, rotation_tolerance)
     if q.size:
         return q[0]
+    if restarts <= 0:
+        return None
     gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
     seeds = gen.uniform(JOINT_LOWER, JOINT_UPPER, size=(restarts, 6))
-    sols = _solve_batch(T_target, seeds, max_iterations, position_tolerance, rotation_tolerance)
+    sols, _ = _solve_batch(T_target, seeds, max_iterations, position_tolerance, rotation_tolerance)
     if not sols.size:
         return None
     # Joint distance with the wrist weighted less: picking the closest solution mostly fixes the arm shape.
@@ -155,19 +177,20 @@ def inverse_kinematics(
 
 
 def _dls_step(J: np.ndarray, err: np.ndarray, damping: float) -> np.ndarray:
-    JJt = J @ np.swapaxes(J, -1, -2) + damping * np.eye(6)
+    """``(B, 6)`` damped-least-squares joint steps ``Jᵀ (J Jᵀ + λ I)⁻¹ err`` for Jacobians ``J`` (B, 6, 6)
+    and pose errors ``err`` (B, 6)."""
+    JJt = J @ np.swapaxes(J, -1, -2) + damping * _EYE6
     return np.einsum("nji,nj->ni", J, np.linalg.solve(JJt, err[..., None])[..., 0])
 
 
-def _converged(T_target, q, pos_tol, rot_tol) -> tuple[np.ndarray, np.ndarray]:
-    err = _pose_error(T_target, forward_kinematics(q))
-    ok = (np.linalg.norm(err[:, :3], axis=1) < pos_tol) & (np.linalg.norm(err[:, 3:], axis=1) < rot_tol)
-    return ok, err
+def _within_tolerance(err: np.ndarray, pos_tol: float, rot_tol: float) -> np.ndarray:
+    """``(B,)`` whether pose errors ``err`` (B, 6) are inside the position and rotation tolerances."""
+    return (np.linalg.norm(err[:, :3], axis=1) < pos_tol) & (np.linalg.norm(err[:, 3:], axis=1) < rot_tol)
 
 
-def _dls_iterate(T_target, q, err, damping: float = 1e-2) -> np.ndarray:
-    """One clamped damped-least-squares step for a batch ``q`` (B, 6) toward ``T_target`` ((4, 4) or (B, 4, 4))."""
-    J = jacobian(q)
+def _dls_iterate(q: np.ndarray, J: np.ndarray, err: np.ndarray, damping: float = 1e-2) -> np.ndarray:
+    """One clamped damped-least-squares step for a batch ``q`` (B, 6) with Jacobians ``J`` (B, 6, 6) and
+    pose errors ``err`` (B, 6) at ``q``."""
     dq = _dls_step(J, err, damping)
     # Active set: a joint pressed against a limit that the step pushes further out is frozen, and the
     # step is recomputed with the others, so clamping does not stall the solver at the limit.
@@ -179,16 +202,26 @@ def _dls_iterate(T_target, q, err, damping: float = 1e-2) -> np.ndarray:
     return np.clip(q + dq * scale, JOINT_LOWER, JOINT_UPPER)
 
 
-def _solve_batch(T_target, seeds, iterations, pos_tol, rot_tol) -> np.ndarray:
+def _solve_batch(
+    T_target: np.ndarray, seeds: np.ndarray, iterations: int, pos_tol: float, rot_tol: float, enough: int = 4
+) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
+    """DLS from every seed (B, 6) toward ``T_target`` ((4, 4) or (B, 4, 4)) until ``enough`` (or all) have
+    converged or ``iterations`` ran: the converged solutions within the limits (M, 6) and their
+    :func:`_chain` (to reuse their forward kinematics)."""
     q = seeds.copy()
+    R, p = _chain(q)
+    err = _pose_error(T_target, R[:, 5], p[:, 5])
+    ok = _within_tolerance(err, pos_tol, rot_tol)
     for _ in range(iterations):
-        ok, err = _converged(T_target, q, pos_tol, rot_tol)
         # A handful of converged restarts is enough to pick the one nearest the seed.
-        if ok.sum() >= min(4, len(q)):
+        if ok.sum() >= min(enough, len(q)):
             break
-        q = _dls_iterate(T_target, q, err)
-    ok, _ = _converged(T_target, q, pos_tol, rot_tol)
-    return q[ok & within_limits(q)]
+        q = _dls_iterate(q, _chain_jacobian(R, p), err)
+        R, p = _chain(q)
+        err = _pose_error(T_target, R[:, 5], p[:, 5])
+        ok = _within_tolerance(err, pos_tol, rot_tol)
+    keep = ok & within_limits(q)
+    return q[keep], (R[keep], p[keep])
 
 
 _SCREEN_SEEDS = (np.array([0.0, -0.3, -2.4, 0.0, -0.5, 0.0]), np.array([0.0, 1.0, -1.2, 3.0, 0.9, 0.0]))
@@ -211,12 +244,16 @@ def reachable(T_base_tcp: np.ndarray, T_flange_tcp: np.ndarray = T_FLANGE_TCP, i
     seeds[:, 0] = np.tile(azimuth, 2)
     targets = np.concatenate([T, T])
     q = seeds
+    R, p = _chain(q)
+    err = _pose_error(targets, R[:, 5], p[:, 5])
+    ok = _within_tolerance(err, 2e-4, 2e-3)
     for _ in range(iterations):
-        ok, err = _converged(targets, q, 2e-4, 2e-3)
         if ok.reshape(2, n).any(axis=0).all():
             break
-        q = _dls_iterate(targets, q, err)
-    ok, _ = _converged(targets, q, 2e-4, 2e-3)
+        q = _dls_iterate(q, _chain_jacobian(R, p), err)
+        R, p = _chain(q)
+        err = _pose_error(targets, R[:, 5], p[:, 5])
+        ok = _within_tolerance(err, 2e-4, 2e-3)
     return (ok & within_limits(q)).reshape(2, n).any(axis=0)
 
 
@@ -245,24 +282,25 @@ def line_waypoints(q0: np.ndarray, T_base_tcp: np.ndarray, T_flange_tcp: np.ndar
     rots = Rotation.from_matrix(np.stack([T0[:3, :3], T1[:3, :3]]))
     angle = float((rots[1] * rots[0].inv()).magnitude())
     n = max(int(np.ceil(max(dist / LINE_STEP, angle / LINE_ROT_STEP))), 1)
-    slerp = Slerp([0.0, 1.0], rots)
+    s = np.linspace(0.0, 1.0, n + 1)[1:]
+    T_tcp = np.tile(np.eye(4), (n, 1, 1))  # (n, 4, 4) the line's TCP poses
+    T_tcp[:, :3, :3] = Slerp([0.0, 1.0], rots)(s).as_matrix()
+    T_tcp[:, :3, 3] = T0[:3, 3] + s[:, None] * (T1[:3, 3] - T0[:3, 3])
+    targets = T_tcp @ np.linalg.inv(T_flange_tcp)
     path = [q0]
-    for s in np.linspace(0.0, 1.0, n + 1)[1:]:
-        T = np.eye(4)
-        T[:3, :3] = slerp([s]).as_matrix()[0]
-        T[:3, 3] = T0[:3, 3] + s * (T1[:3, 3] - T0[:3, 3])
-        T_flange = flange_pose_for_tcp(T, T_flange_tcp)
+    R, p = _chain(q0[None])  # the previous waypoint's frames, (1, 6, 3, 3) and (1, 6, 3)
+    for k in range(n):
         # Seeded one linearised step ahead of the previous waypoint, the solver converges in one or two
         # iterations instead of crawling the 5 mm from the previous one.
-        q_prev = path[-1][None]
-        ahead = _dls_step(jacobian(q_prev), _pose_error(T_flange, forward_kinematics(q_prev)), 1e-6)[0]
-        q = inverse_kinematics(T_flange, path[-1] + ahead, restarts=0)
-        if q is None or np.max(np.abs(q - path[-1])) > LINE_MAX_JUMP:
+        ahead = _dls_step(_chain_jacobian(R, p), _pose_error(targets[k], R[:, 5], p[:, 5]), 1e-6)[0]
+        seed = np.clip(path[-1] + ahead, JOINT_LOWER, JOINT_UPPER)
+        q, (R, p) = _solve_batch(targets[k], seed[None], 200, 1e-4, 1e-3)
+        if not q.size or np.max(np.abs(q[0] - path[-1])) > LINE_MAX_JUMP:
             raise UnreachableError(
                 f"straight line to TCP {np.round(T1[:3, 3], 3).tolist()} leaves the SR3's reach or joint limits "
-                f"at {np.round(T[:3, 3], 3).tolist()} ({s:.0%} of the way)"
+                f"at {np.round(T_tcp[k, :3, 3], 3).tolist()} ({s[k]:.0%} of the way)"
             )
-        path.append(q)
+        path.append(q[0])
     return np.stack(path)
 
 
