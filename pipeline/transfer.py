@@ -3,9 +3,10 @@
 For each source point, its feature vector (bilinear, sub-pixel) is compared by cosine similarity with every
 pixel of the target's feature map upsampled bilinearly to the target image size; the argmax is the target
 point and the maximum cosine its confidence (Tang et al. 2023; Robo-ABC). Upsampling is done without ever
-holding the ``C × H × W`` upsampled map: bilinear interpolation is linear, so the numerator is the upsampled
-low-resolution dot-product map, and the per-pixel norm is accumulated over channel chunks. The result equals
-"upsample, normalise, argmax" exactly.
+holding the ``C × H × W`` upsampled map: bilinear upsampling is per pixel, so the upsampled vector at a pixel
+is the bilinear sample of its neighbouring cells, and only the pixels the argmax may take (the restriction
+region, when there is one) are evaluated. The result equals "upsample, normalise, argmax" up to float
+rounding.
 
 Options: restriction of the argmax to the target object mask (given, or the one the backend estimated), and
 Robo-ABC's test-time augmentation over 8 rotations/flips of the source image, keeping the variant with the
@@ -19,12 +20,12 @@ from typing import Literal
 
 import numpy as np
 
-from pipeline.features.base import DenseFeatures, DenseMatcher, ImageView, resize_channels
+from pipeline.features.base import DenseFeatures, DenseMatcher, ImageView
 
 Fuse = Literal["median", "mean", "best"]
 
-# Channel chunk for the norm of the upsampled target map: bounds memory to H·W·chunk floats.
-_NORM_CHUNK = 128
+# Pixels upsampled at a time: bounds the memory of a whole-image map to a few chunk × C arrays.
+_PIXEL_CHUNK = 16384
 
 
 @dataclass
@@ -55,6 +56,33 @@ class TransferResult:
         raise ValueError(f"fuse must be 'median', 'mean' or 'best', got {how!r}")
 
 
+def cosine_at(vectors: np.ndarray, target: DenseFeatures, pixels: np.ndarray) -> np.ndarray:
+    """Cosine similarity of each vector with the bilinearly upsampled target map at some of its pixels.
+
+    Upsampling is linear and per pixel, so the upsampled feature vector at a pixel is the bilinear sample of
+    its (at most 4) neighbouring cells (:meth:`DenseFeatures.sample`, ``cv2.resize``'s mapping): the result
+    equals "upsample the whole map, normalise, read the pixels" without the ``C × H × W`` upsampled map, and
+    a backend with :class:`~pipeline.features.base.LazyDenseFeatures` describes only the cells it touches.
+
+    Args:
+        vectors: ``(n, C)`` source feature vectors.
+        target: the target's dense features.
+        pixels: ``(P, 2)`` (u, v) target-image pixels.
+
+    Returns:
+        ``(n, P)`` float32 in [−1, 1].
+    """
+    v = np.asarray(vectors, dtype=np.float64)
+    v = v / np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-12)
+    pixels = np.asarray(pixels, dtype=np.float64).reshape(-1, 2)
+    out = np.empty((len(v), len(pixels)), np.float32)
+    for i in range(0, len(pixels), _PIXEL_CHUNK):
+        f = target.sample(pixels[i : i + _PIXEL_CHUNK]).astype(np.float64)
+        f /= np.maximum(np.linalg.norm(f, axis=1, keepdims=True), 1e-12)
+        out[:, i : i + _PIXEL_CHUNK] = v @ f.T
+    return out
+
+
 def cosine_maps(vectors: np.ndarray, target: DenseFeatures, size: tuple[int, int] | None = None) -> np.ndarray:
     """Cosine similarity of each vector with every pixel of the bilinearly upsampled target map.
 
@@ -67,26 +95,11 @@ def cosine_maps(vectors: np.ndarray, target: DenseFeatures, size: tuple[int, int
         ``(n, H, W)`` float32 in [−1, 1].
     """
     W, H = size or target.image_size
-    F = target.features
-    v = np.asarray(vectors, dtype=np.float32)
-    v = v / np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-12)
-    dots = np.einsum("nc,chw->hwn", v, F, optimize=True)
-    num = resize_channels(dots, (W, H))
-    sq = np.zeros((H, W), np.float32)
-    for i in range(0, F.shape[0], _NORM_CHUNK):
-        up = resize_channels(F[i : i + _NORM_CHUNK].transpose(1, 2, 0), (W, H))
-        sq += np.einsum("hwc,hwc->hw", up, up)
-    return (num / np.maximum(np.sqrt(sq), 1e-12)[..., None]).transpose(2, 0, 1)
-
-
-def _argmax_points(maps: np.ndarray, allowed: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-    if allowed is not None:
-        maps = np.where(allowed[None], maps, -np.inf)
-    flat = maps.reshape(len(maps), -1)
-    idx = np.argmax(flat, axis=1)
-    W = maps.shape[2]
-    points = np.stack([idx % W, idx // W], axis=1).astype(np.float64)
-    return points, flat[np.arange(len(flat)), idx].astype(np.float32)
+    iw, ih = target.image_size
+    vv, uu = np.mgrid[0:H, 0:W].astype(np.float64)
+    # output pixel → target-image pixel, so that sampling maps it to cells as resizing to (W, H) would
+    pixels = np.stack([(uu.ravel() + 0.5) * iw / W - 0.5, (vv.ravel() + 0.5) * ih / H - 0.5], axis=1)
+    return cosine_at(vectors, target, pixels).reshape(-1, H, W)
 
 
 # The 8 source variants of Robo-ABC's test-time augmentation: (name, flip left-right first, quarter turns CCW).
@@ -154,8 +167,12 @@ def transfer_points(
             mask = target.mask if target.mask is not None else tgt_f.mask
             if mask is not None and mask.any():
                 region = mask
-        maps = cosine_maps(src_f.sample(vpts), tgt_f)
-        found, conf = _argmax_points(maps, region)
+        # Only the pixels the argmax may take are evaluated, in row-major order so ties go as on the full map.
+        v, u = np.nonzero(region) if region is not None else np.indices(target.image.shape[:2]).reshape(2, -1)
+        candidates = np.stack([u, v], axis=1).astype(np.float64)
+        cos = cosine_at(src_f.sample(vpts), tgt_f, candidates)
+        best_at = np.argmax(cos, axis=1)
+        found, conf = candidates[best_at], cos[np.arange(len(cos)), best_at]
         result = TransferResult(found, conf, name, region is not None, dict(tgt_f.extras))
         if best is None or result.confidence.mean() > best.confidence.mean():
             best = result

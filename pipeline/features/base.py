@@ -12,7 +12,8 @@ so cell centre x sits at pixel u = (x + 0.5)·W/w − 0.5, the mapping ``cv2.res
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import functools
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
@@ -89,8 +90,16 @@ class DenseFeatures:
         """Cell coordinates ``(..., 2)`` (x, y) → pixels ``(..., 2)`` (u, v)."""
         return (np.asarray(cells, dtype=np.float64) + 0.5) / self._scale() - 0.5
 
+    def cells(self, index: np.ndarray) -> np.ndarray:
+        """Feature vectors ``(..., C)`` float32 of the cells with flat indices ``index`` (``y · w + x``)."""
+        return np.moveaxis(self.features.reshape(self.features.shape[0], -1)[:, index], 0, -1)
+
     def sample(self, pixels: np.ndarray) -> np.ndarray:
-        """Bilinear feature vectors ``(n, C)`` at pixels ``(n, 2)``, borders clamped (as upsampling does)."""
+        """Bilinear feature vectors ``(n, C)`` at pixels ``(n, 2)``, borders clamped (as upsampling does).
+
+        The value at a pixel equals that of :meth:`upsampled` there (``cv2.resize``'s INTER_LINEAR mapping),
+        so a per-pixel quantity of the upsampled map can be computed at just the pixels it is needed at.
+        """
         (w, h) = self.grid_size
         xy = self.cell_of(np.asarray(pixels, dtype=np.float64).reshape(-1, 2))
         x = np.clip(xy[:, 0], 0, w - 1)
@@ -98,15 +107,55 @@ class DenseFeatures:
         x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
         x1, y1 = np.minimum(x0 + 1, w - 1), np.minimum(y0 + 1, h - 1)
         ax, ay = (x - x0)[:, None], (y - y0)[:, None]
-        f = self.features
-        top = f[:, y0, x0].T * (1 - ax) + f[:, y0, x1].T * ax
-        bottom = f[:, y1, x0].T * (1 - ax) + f[:, y1, x1].T * ax
+        f00, f01, f10, f11 = self.cells(np.stack([y0 * w + x0, y0 * w + x1, y1 * w + x0, y1 * w + x1]))
+        top = f00 * (1 - ax) + f01 * ax
+        bottom = f10 * (1 - ax) + f11 * ax
         return (top * (1 - ay) + bottom * ay).astype(np.float32)
 
     def upsampled(self, size: tuple[int, int] | None = None) -> np.ndarray:
         """``(H, W, C)`` float32 map resized bilinearly to ``size`` (default: the image size)."""
         W, H = size or self.image_size
         return resize_channels(self.features.transpose(1, 2, 0), (W, H))
+
+
+class LazyDenseFeatures(DenseFeatures):
+    """Dense features computed cell by cell when asked for: a backend whose features are a per-cell function
+    of per-cell inputs (:mod:`pipeline.features.offline`) need not describe every cell when only a few are
+    sampled (the transfer samples the source at its contact points and the target where the argmax may go).
+
+    ``describe`` maps flat cell indices ``(k,)`` (``y · w + x``, unique) to their ``(k, C)`` float32 vectors;
+    :attr:`features` (the whole ``(C, h, w)`` map) is described on first access only.
+    """
+
+    def __init__(
+        self,
+        describe: Callable[[np.ndarray], np.ndarray],
+        grid_size: tuple[int, int],
+        image_size: tuple[int, int],
+        mask: np.ndarray | None = None,
+        extras: dict | None = None,
+    ) -> None:
+        self._describe = describe
+        self._grid_size = grid_size
+        self.image_size = image_size
+        self.mask = mask
+        self.extras = {} if extras is None else extras
+
+    @property
+    def grid_size(self) -> tuple[int, int]:
+        """``(w, h)`` cells."""
+        return self._grid_size
+
+    @functools.cached_property
+    def features(self) -> np.ndarray:  # type: ignore[override]
+        w, h = self._grid_size
+        return np.ascontiguousarray(self._describe(np.arange(w * h)).T.reshape(-1, h, w))
+
+    def cells(self, index: np.ndarray) -> np.ndarray:
+        if "features" in self.__dict__:
+            return super().cells(index)
+        unique, inverse = np.unique(index, return_inverse=True)
+        return self._describe(unique)[inverse.reshape(np.shape(index))]
 
 
 def resize_channels(maps: np.ndarray, size: tuple[int, int]) -> np.ndarray:

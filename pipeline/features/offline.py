@@ -28,14 +28,15 @@ border), otherwise by GrabCut from a central rectangle.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import functools
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
 from membank.segment import mask_in_front_of_plane, pick_component
-from pipeline.features.base import DenseFeatures, ImageView
+from pipeline.features.base import DenseFeatures, ImageView, LazyDenseFeatures
 
 WORK_SIZE = 160  # long side of the working resolution of dense features, pixels
 CANVAS = 64  # side of the normalised registration canvas, cells
@@ -126,17 +127,22 @@ def _mask_from_grabcut(image: np.ndarray, seed: np.ndarray | None) -> np.ndarray
     return pick_component(fg, seed)
 
 
+@functools.lru_cache(maxsize=64)
+def _frequencies(dims: int, length: float, seed: int) -> np.ndarray:
+    """``(F, dims)`` float32 random frequencies of the Gaussian kernel of length scale ``length`` (read-only)."""
+    omega = np.random.default_rng(seed).normal(0.0, 1.0 / length, size=(N_FREQUENCIES, dims)).astype(np.float32)
+    omega.flags.writeable = False
+    return omega
+
+
 def _rff(values: np.ndarray, length: float, seed: int) -> np.ndarray:
-    """Random Fourier features ``(2F, h, w)`` float32 of ``values (h, w, D)``: dot products ≈ exp(−‖Δ‖²/2ℓ²)."""
-    h, w, d = values.shape
-    rng = np.random.default_rng(seed)
-    omega = rng.normal(0.0, 1.0 / length, size=(N_FREQUENCIES, d)).astype(np.float32)
-    phase = omega @ values.reshape(-1, d).T.astype(np.float32)
-    out = np.empty((2 * N_FREQUENCIES, h * w), np.float32)
+    """Random Fourier features ``(k, 2F)`` float32 of ``values (k, D)``: dot products ≈ exp(−‖Δ‖²/2ℓ²)."""
+    phase = _frequencies(values.shape[1], length, seed) @ values.T
+    out = np.empty((2 * N_FREQUENCIES, len(values)), np.float32)
     np.cos(phase, out=out[:N_FREQUENCIES])
     np.sin(phase, out=out[N_FREQUENCIES:])
     out *= np.float32(1.0 / np.sqrt(N_FREQUENCIES))
-    return out.reshape(-1, h, w)
+    return out.T
 
 
 def _working(view: ImageView) -> tuple[np.ndarray, np.ndarray, float]:
@@ -249,19 +255,23 @@ class OfflineBackend:
         to_canvas_t = np.vstack([Mt, [0, 0, 1]])
         s_to_t = np.linalg.inv(to_canvas_t) @ np.vstack([A, [0, 0, 1]]) @ np.vstack([Ms, [0, 0, 1]])
         t_obj = t_frame.to_object()
-        s_feat = self._describe(s_img, s_mask, t_obj @ s_to_t, s_frame.scale)
-        t_feat = self._describe(t_img, t_mask, t_obj, t_frame.scale)
+        s_describe = self._describer(s_img, s_mask, t_obj @ s_to_t, s_frame.scale)
+        t_describe = self._describer(t_img, t_mask, t_obj, t_frame.scale)
         extras = {"registration_score": float(best_score), "reflected": bool(np.linalg.det(A[:, :2]) < 0)}
         return (
-            DenseFeatures(s_feat, source.size, extras=extras),
-            DenseFeatures(t_feat, target.size, mask=t_full_mask, extras=extras),
+            LazyDenseFeatures(s_describe, s_mask.shape[::-1], source.size, extras=extras),
+            LazyDenseFeatures(t_describe, t_mask.shape[::-1], target.size, mask=t_full_mask, extras=extras),
         )
 
-    def _describe(self, img: np.ndarray, mask: np.ndarray, to_object: np.ndarray, scale: float) -> np.ndarray:
-        """``(C, h, w)`` features of a working image.
+    def _describer(
+        self, img: np.ndarray, mask: np.ndarray, to_object: np.ndarray, scale: float
+    ) -> Callable[[np.ndarray], np.ndarray]:
+        """The feature function of a working image's cells: flat indices ``(k,)`` → ``(k, C)`` float32.
 
         ``to_object`` (3, 3) maps its pixels to the target's object coordinates; ``scale`` is its own √area in
-        pixels (distances and densities are measured relative to the object's own size).
+        pixels (distances and densities are measured relative to the object's own size). The per-pixel
+        inputs need whole-image filters and are computed here; their random Fourier features, the bulk of
+        the cost, are per pixel, so only the cells asked for are evaluated.
         """
         h, w = mask.shape
         vv, uu = np.mgrid[0:h, 0:w].astype(np.float64)
@@ -274,13 +284,19 @@ class OfflineBackend:
         sigma = max(DENSITY_RADIUS * scale, 0.5)
         density = cv2.GaussianBlur(mask.astype(np.float32), (0, 0), sigma)[..., None]
         colour = cv2.GaussianBlur(_lab(img), (0, 0), 1.5)
-        blocks = {
-            "position": _rff(pos, POSITION_SCALE, self.seed),
-            "distance": _rff(signed, DISTANCE_SCALE, self.seed + 1),
-            "density": _rff(density, DENSITY_SCALE, self.seed + 2),
-            "colour": _rff(colour, COLOUR_SCALE, self.seed + 3),
-        }
-        return np.concatenate([np.float32(BLOCK_WEIGHTS[k]) * b for k, b in blocks.items()], axis=0)
+        # (per-pixel inputs (h·w, D) float32, kernel length scale, frequency seed, block weight) in channel order
+        blocks = [
+            (pos, POSITION_SCALE, self.seed, BLOCK_WEIGHTS["position"]),
+            (signed, DISTANCE_SCALE, self.seed + 1, BLOCK_WEIGHTS["distance"]),
+            (density, DENSITY_SCALE, self.seed + 2, BLOCK_WEIGHTS["density"]),
+            (colour, COLOUR_SCALE, self.seed + 3, BLOCK_WEIGHTS["colour"]),
+        ]
+        blocks = [(v.reshape(h * w, -1).astype(np.float32), ell, seed, np.float32(wt)) for v, ell, seed, wt in blocks]
+
+        def describe(index: np.ndarray) -> np.ndarray:
+            return np.concatenate([wt * _rff(v[index], ell, seed) for v, ell, seed, wt in blocks], axis=1)
+
+        return describe
 
 
 def _extent(mask: np.ndarray, frame: ObjectFrame) -> float:
