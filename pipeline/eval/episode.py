@@ -6,9 +6,9 @@ scoring), the person (:mod:`pipeline.eval.user`), their pointing and grasp gestu
 frame of the same camera and sensed as a camera and detector would (:mod:`pipeline.eval.sensing`).
 ``run_methods(prepared, methods, runtime)`` (:mod:`pipeline.eval.methods`) then runs each method on it:
 the decision, the execution, the score. All methods of an episode see the same scene, gestures and
-noise, so their results are paired. Each execution gets a world of its own, rebuilt from the episode's
-seed and checked against the prepared one: a PyBullet snapshot restored in the world an earlier method
-ran in keeps some of that run's solver state.
+noise, so their results are paired. Each execution gets a world of its own, rebuilt from the prepared
+scene's objects and layout (:func:`pipeline.eval.scenes.rebuild_scene`) and checked against it: a
+PyBullet snapshot restored in the world an earlier method ran in keeps some of that run's solver state.
 
 Randomness: one generator per episode, ``numpy.random.default_rng([seed, crc32(task), crc32(scene)])``;
 the scene draws from it first, then the point the person means, the person, the gestures and the
@@ -239,8 +239,7 @@ def execute(prep: PreparedEpisode, grasp, min_lift: float = 0.10) -> dict:
     if prep.executed is not None:
         prep.executed.close()
         prep.executed = None
-    rng = episode_rng(prep.task.name, prep.scene_kind, prep.seed)
-    scene = prep.executed = rebuild_scene(prep.scene, rng)
+    scene = prep.executed = rebuild_scene(prep.scene)
     scene.robot.reset(sr3.HOME_Q, scene.robot.geometry.max_width)
     target = scene.target
     result = execute_grasp(scene.robot, scene.robot.gripper, grasp, prep.observation.T_base_cam,

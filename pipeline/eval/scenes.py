@@ -83,7 +83,8 @@ class Scene:
         table: the table's body id.
         tries: how many layouts were drawn before one showed the intended part.
         kind: 'single' | 'clutter'; config: the :class:`SceneConfig` it was built with (None = default).
-            With ``tries``, what :func:`rebuild_scene` needs.
+        layout: the table pose ``(x, y, yaw)`` each object (in ``objects``' order) was dropped at before
+            the scene settled; with the objects' models, what :func:`rebuild_scene` needs.
     """
 
     client: int
@@ -96,6 +97,7 @@ class Scene:
     tries: int = 1
     kind: str = "single"
     config: SceneConfig | None = None
+    layout: list[tuple[float, float, float]] = field(default_factory=list)
 
     @property
     def T_base_cam(self) -> np.ndarray:
@@ -207,8 +209,31 @@ def _upright(obj, max_tilt_deg: float = 25.0) -> bool:
     return float(obj.pose()[2, 2]) > np.cos(np.radians(max_tilt_deg))
 
 
-def build_scene(task: Task, kind: str, rng: np.random.Generator, config: SceneConfig | None = None,
-                accept_try: int | None = None) -> Scene:
+def _world(client: int, config: SceneConfig) -> tuple[int, object | None]:
+    """Gravity, the table and (with ``config.with_robot``) the SR3 in a new client: ``(table, robot)``."""
+    import pybullet as p
+
+    p.setGravity(0, 0, -9.81, physicsClientId=client)
+    table = _table(client)
+    robot = None
+    if config.with_robot:
+        from pipeline.robot.sim import SimSR3
+
+        robot = SimSR3(client)
+    return table, robot
+
+
+def _drop(client: int, models: list, layout: list[tuple[float, float, float]]) -> list:
+    """Spawn ``models`` at their table poses ``layout`` and let them settle: the spawned objects."""
+    import pybullet as p
+
+    objects = [m.spawn(client, _pose(*pose)) for m, pose in zip(models, layout, strict=True)]
+    for _ in range(int(SETTLE_SECONDS * 240)):
+        p.stepSimulation(physicsClientId=client)
+    return objects
+
+
+def build_scene(task: Task, kind: str, rng: np.random.Generator, config: SceneConfig | None = None) -> Scene:
     """A seeded scene for ``task``: objects sampled, placed, settled, all upright, the intended part in view.
 
     Args:
@@ -216,8 +241,6 @@ def build_scene(task: Task, kind: str, rng: np.random.Generator, config: SceneCo
         kind: 'single' | 'clutter'.
         rng: the episode's generator (all sampling comes from it).
         config: scene knobs.
-        accept_try: take the layout of this try without rendering it to check the part is in view (a
-            rebuild, :func:`rebuild_scene`, that knows which try the original took); None = check each.
 
     Raises:
         ValueError: unknown kind; RuntimeError when no layout in :data:`MAX_LAYOUT_TRIES` shows the part.
@@ -234,14 +257,8 @@ def build_scene(task: Task, kind: str, rng: np.random.Generator, config: SceneCo
     others = [c for c in categories() if c != task.category]
     client = p.connect(p.DIRECT)
     try:
-        p.setGravity(0, 0, -9.81, physicsClientId=client)
-        table = _table(client)
+        table, robot = _world(client, cfg)
         camera = Camera.look_at(cfg.intrinsics, CAMERA_EYE, CAMERA_TARGET)
-        robot = None
-        if cfg.with_robot:
-            from pipeline.robot.sim import SimSR3
-
-            robot = SimSR3(client)
         for attempt in range(1, MAX_LAYOUT_TRIES + 1):
             if kind == "single":
                 names = [task.category]
@@ -252,14 +269,9 @@ def build_scene(task: Task, kind: str, rng: np.random.Generator, config: SceneCo
             poses = _place(models, rng)
             if poses is None:
                 continue
-            objects = [m.spawn(client, _pose(*pose)) for m, pose in zip(models, poses, strict=True)]
-            for _ in range(int(SETTLE_SECONDS * 240)):
-                p.stepSimulation(physicsClientId=client)
-            scene = Scene(client, camera, task, objects[0], objects, robot, table, attempt, kind, config)
-            if accept_try is not None:
-                if attempt == accept_try:
-                    return scene
-            elif all(_upright(obj) for obj in objects):
+            objects = _drop(client, models, poses)
+            scene = Scene(client, camera, task, objects[0], objects, robot, table, attempt, kind, config, poses)
+            if all(_upright(obj) for obj in objects):
                 frame = scene.render()
                 if int(scene.part_mask(frame).sum()) >= cfg.min_visible_part_pixels:
                     return scene
@@ -273,22 +285,28 @@ def build_scene(task: Task, kind: str, rng: np.random.Generator, config: SceneCo
         raise
 
 
-def rebuild_scene(scene: Scene, rng: np.random.Generator) -> Scene:
-    """``scene`` built again in a new PyBullet client: :func:`build_scene` with ``rng`` in the state the
-    original build started from. For executing several grasps from one scene: each in a world of its own,
-    since ``restoreState`` in a world a grasp already ran in keeps some of that run's solver state.
+def rebuild_scene(scene: Scene) -> Scene:
+    """``scene`` built again in a new PyBullet client: the same table and robot, the same object models
+    dropped at the same table poses and settled the same way. For executing several grasps from one scene:
+    each in a world of its own, since ``restoreState`` in a world a grasp already ran in keeps some of that
+    run's solver state. (The layouts :func:`build_scene` drew and rejected before are not redone: removed
+    bodies leave nothing behind that the settling depends on, which the check below confirms every time.)
 
     Raises ``RuntimeError`` when the rebuilt objects do not stand exactly where ``scene``'s do (a
-    generator in another state, or a nondeterministic build).
+    nondeterministic build, or ``scene``'s objects moved since it was built).
     """
-    differs = RuntimeError(f"the rebuilt {scene.kind} scene for task {scene.task.name!r} differs from the original")
+    import pybullet as p
+
+    client = p.connect(p.DIRECT)
     try:
-        world = build_scene(scene.task, scene.kind, rng, scene.config, accept_try=scene.tries)
-    except RuntimeError as exc:  # the generator's try never placed its objects: another generator state
-        raise differs from exc
-    if len(world.objects) != len(scene.objects) or not all(
-        np.array_equal(a.pose(), b.pose()) for a, b in zip(world.objects, scene.objects, strict=False)
-    ):
+        table, robot = _world(client, scene.config or SceneConfig())
+        objects = _drop(client, [obj.model for obj in scene.objects], scene.layout)
+    except BaseException:
+        p.disconnect(client)
+        raise
+    world = Scene(client, scene.camera, scene.task, objects[0], objects, robot, table, scene.tries, scene.kind,
+                  scene.config, scene.layout)
+    if not all(np.array_equal(a.pose(), b.pose()) for a, b in zip(objects, scene.objects, strict=True)):
         world.close()
-        raise differs
+        raise RuntimeError(f"the rebuilt {scene.kind} scene for task {scene.task.name!r} differs from the original")
     return world

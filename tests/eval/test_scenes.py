@@ -49,16 +49,22 @@ def test_single_scene_and_bad_kind():
 
 
 def test_rebuild_scene_gives_a_new_client_with_the_same_world_or_refuses():
-    task = load_tasks()["bottle.cap"]
-    a = build_scene(task, "clutter", np.random.default_rng(3), NO_ROBOT)
+    task = load_tasks()["knife.handle"]
+    # A seed whose build rejected layouts before it took one: the rebuild drops only the one taken.
+    a = build_scene(task, "clutter", np.random.default_rng(2), NO_ROBOT)
     try:
-        b = rebuild_scene(a, np.random.default_rng(3))
+        assert a.tries > 1
+        b = rebuild_scene(a)
         try:
             assert b.client != a.client and np.array_equal(poses(a), poses(b))
+            assert [o.model for o in b.objects] == [o.model for o in a.objects] and b.tries == a.tries
         finally:
             b.close()
+        moved = a.objects[1].pose()
+        moved[0, 3] += 0.01
+        a.objects[1].set_pose(moved)
         with pytest.raises(RuntimeError, match="differs from the original"):
-            rebuild_scene(a, np.random.default_rng(4))
+            rebuild_scene(a)
     finally:
         a.close()
 
