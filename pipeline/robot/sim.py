@@ -25,6 +25,10 @@ FINGER_FRICTION = 1.5
 DEFAULT_GRIP_FORCE = 40.0
 # The xCore joint-speed bands for a commanded TCP speed (mm/s → fraction of max joint speed), §1.2.
 _JOINT_SPEED_BANDS = ((100.0, 0.1), (200.0, 0.3), (500.0, 0.5), (800.0, 0.8), (np.inf, 1.0))
+# Arm motors: torque caps (3 × the SR3's joint efforts), position gains, target velocities.
+_ARM_FORCES = (sr3.JOINT_EFFORT * 3.0).tolist()
+_ARM_GAINS = [0.3] * 6
+_ZERO_VELOCITIES = [0.0] * 6
 
 
 def joint_speed_fraction(speed_m_s: float) -> float:
@@ -196,10 +200,11 @@ class SimSR3:
         ``T_base_tcp`` (see :func:`pipeline.robot.sr3.line_waypoints`)."""
         return sr3.line_waypoints(self.joint_positions() if seed is None else seed, T_base_tcp, self.T_flange_tcp)
 
-    def _hold_arm(self, q: np.ndarray) -> None:
+    def _hold_arm(self, q: np.ndarray | list[float]) -> None:
+        """Position-control the arm joints toward ``q`` (6,) rad."""
         self._p.setJointMotorControlArray(
             self.body, self.arm_joints, self._p.POSITION_CONTROL, targetPositions=list(q),
-            targetVelocities=[0.0] * 6, forces=list(sr3.JOINT_EFFORT * 3.0), positionGains=[0.3] * 6,
+            targetVelocities=_ZERO_VELOCITIES, forces=_ARM_FORCES, positionGains=_ARM_GAINS,
             physicsClientId=self.client,
         )
 
@@ -207,9 +212,11 @@ class SimSR3:
         """Track per-step joint targets ``q_path`` (N, 6), one simulation step each; with ``settle``, keep
         stepping (up to 0.5 s) until the last target is reached, and with ``strict`` raise
         :class:`MotionError` when it is not (something blocks the arm)."""
-        for q in q_path:
+        # On Python floats: the loop runs a thousand times an execution, where converting numpy rows costs
+        # about as much as the motor command.
+        for q in np.asarray(q_path, dtype=np.float64).tolist():
             self._hold_arm(q)
-            self.step()
+            self._p.stepSimulation(physicsClientId=self.client)
         if not settle or len(q_path) == 0:
             return
         target = q_path[-1]

@@ -15,6 +15,8 @@ At q = 0 the arm stands straight up; with joint 2 = +90° it lies along +x (reac
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
@@ -333,6 +335,8 @@ def _box(center, size, rgba: str) -> str:
             f'</visual><collision>{origin}{geom}</collision>')
 
 
+# Cached: every evaluation execution loads the robot into a new world, and the text is the same each time.
+@functools.lru_cache(maxsize=8)
 def sr3_urdf(gripper: GripperGeometry | None = WHEELTEC_120) -> str:
     """URDF text of the SR3 (links ``base_link``, ``link1``…``link6``; ``link6`` is the flange) with primitive
     geometry, the real joint limits, efforts and link masses; with ``gripper``, a palm fixed to the flange,
