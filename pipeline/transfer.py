@@ -20,7 +20,7 @@ from typing import Literal
 
 import numpy as np
 
-from pipeline.features.base import DenseFeatures, DenseMatcher, ImageView
+from pipeline.features.base import DenseFeatures, DenseMatcher, ImageView, dense_pairs
 
 Fuse = Literal["median", "mean", "best"]
 
@@ -158,10 +158,10 @@ def transfer_points(
     if outside.any():
         raise ValueError(f"source contact points {pts[outside].tolist()} lie outside the {W}x{H} source crop")
     variants = TTA_VARIANTS if tta else TTA_VARIANTS[:1]
+    augmented = [augment(source, pts, flip, k) for _, flip, k in variants]
+    pairs = dense_pairs(matcher, [view for view, _ in augmented], target)
     best: TransferResult | None = None
-    for name, flip, k in variants:
-        view, vpts = augment(source, pts, flip, k)
-        src_f, tgt_f = matcher.dense_pair(view, target)
+    for (name, _, _), (_, vpts), (src_f, tgt_f) in zip(variants, augmented, pairs, strict=True):
         region = allowed if allowed is not None and allowed.any() else None
         if region is None and restrict_to_mask:
             mask = target.mask if target.mask is not None else tgt_f.mask

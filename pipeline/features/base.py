@@ -179,11 +179,25 @@ class ImageEmbedder(Protocol):
 
 @runtime_checkable
 class DenseMatcher(Protocol):
-    """Dense features of a source/target pair, for nearest-neighbour correspondence."""
+    """Dense features of a source/target pair, for nearest-neighbour correspondence.
+
+    A backend may also offer ``dense_pairs(sources, target)``, several sources against one target at once
+    (see :func:`dense_pairs`)."""
 
     name: str
 
     def dense_pair(self, source: ImageView, target: ImageView) -> tuple[DenseFeatures, DenseFeatures]: ...
+
+
+def dense_pairs(
+    matcher: DenseMatcher, sources: Sequence[ImageView], target: ImageView
+) -> list[tuple[DenseFeatures, DenseFeatures]]:
+    """``matcher.dense_pair(source, target)`` of each source, through the matcher's own ``dense_pairs`` when
+    it has one (a backend that shares the target's work between sources, :mod:`pipeline.features.offline`)."""
+    batched = getattr(matcher, "dense_pairs", None)
+    if batched is not None:
+        return list(batched(sources, target))
+    return [matcher.dense_pair(source, target) for source in sources]
 
 
 class WeightsNotFoundError(FileNotFoundError):

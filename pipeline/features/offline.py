@@ -145,8 +145,9 @@ def _rff(values: np.ndarray, length: float, seed: int) -> np.ndarray:
     return out.T
 
 
-def _working(view: ImageView) -> tuple[np.ndarray, np.ndarray, float]:
-    """Image and mask resized so the long side is :data:`WORK_SIZE`, and the scale factor."""
+def _working(view: ImageView) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Image and mask resized so the long side is :data:`WORK_SIZE`, and the full-size mask (estimated when
+    the view has none)."""
     h, w = view.image.shape[:2]
     mask = view.mask if view.mask is not None and view.mask.any() else estimate_mask(view.image, view.depth)
     s = WORK_SIZE / max(h, w)
@@ -230,14 +231,41 @@ class OfflineBackend:
 
     # ------------------------------------------------------------------ dense correspondence
     def dense_pair(self, source: ImageView, target: ImageView) -> tuple[DenseFeatures, DenseFeatures]:
-        s_img, s_mask, _ = _working(source)
-        t_img, t_mask, t_full_mask = _working(target)
-        s_frame, t_frame = object_frame(s_mask), object_frame(t_mask)
-        extent = max(_extent(s_mask, s_frame), _extent(t_mask, t_frame))
-        Ms, Mt = _canvas_map(s_frame, extent), _canvas_map(t_frame, extent)
-        s_canvas = _canvas_stack(s_img, s_mask, Ms)
-        t_canvas = _canvas_stack(t_img, t_mask, Mt)
-        hyps = _hypotheses((s_frame.elongation, t_frame.elongation))
+        return self.dense_pairs([source], target)[0]
+
+    def dense_pairs(
+        self, sources: Sequence[ImageView], target: ImageView
+    ) -> list[tuple[DenseFeatures, DenseFeatures]]:
+        """:meth:`dense_pair` of each source with one target (e.g. the TTA variants of a source).
+
+        The target's preparation (working image, mask, frame, canvas layers) and its features do not depend
+        on the source, so they are computed once; the target features of every pair share one cell memo.
+        """
+        t = _Prepared.of(target)
+        t_obj = t.frame.to_object()
+        t_describe = self._describer(t.lab, t.mask, t_obj, t.frame.scale)
+        pairs = []
+        for source in sources:
+            s = _Prepared.of(source)
+            s_to_t, A, score = self._register(s, t)
+            extras = {"registration_score": score, "reflected": bool(np.linalg.det(A[:, :2]) < 0)}
+            s_describe = self._describer(s.lab, s.mask, t_obj @ s_to_t, s.frame.scale)
+            pairs.append((
+                LazyDenseFeatures(s_describe, s.mask.shape[::-1], source.size, extras=extras),
+                LazyDenseFeatures(t_describe, t.mask.shape[::-1], target.size, mask=t.full_mask, extras=extras),
+            ))
+        return pairs
+
+    def _register(self, s: _Prepared, t: _Prepared) -> tuple[np.ndarray, np.ndarray, float]:
+        """The best registration of source ``s`` onto target ``t``.
+
+        Returns:
+            ``(3, 3)`` source working pixels → target working pixels; the ``(2, 3)`` source-canvas →
+            target-canvas map it goes through (canvases covering both objects); its agreement score.
+        """
+        extent = max(s.extent, t.extent)
+        s_canvas, t_canvas = s.canvas(extent), t.canvas(extent)
+        hyps = _hypotheses((s.frame.elongation, t.frame.elongation))
         if not self.reflections:
             hyps = [L for L in hyps if np.linalg.det(L) > 0]
         scored = []
@@ -252,26 +280,19 @@ class OfflineBackend:
             scored.sort(key=lambda x: -x[0])
         best_score, A = scored[0]
         # source working pixels → source canvas → (registration A) → target canvas → target working pixels
-        to_canvas_t = np.vstack([Mt, [0, 0, 1]])
-        s_to_t = np.linalg.inv(to_canvas_t) @ np.vstack([A, [0, 0, 1]]) @ np.vstack([Ms, [0, 0, 1]])
-        t_obj = t_frame.to_object()
-        s_describe = self._describer(s_img, s_mask, t_obj @ s_to_t, s_frame.scale)
-        t_describe = self._describer(t_img, t_mask, t_obj, t_frame.scale)
-        extras = {"registration_score": float(best_score), "reflected": bool(np.linalg.det(A[:, :2]) < 0)}
-        return (
-            LazyDenseFeatures(s_describe, s_mask.shape[::-1], source.size, extras=extras),
-            LazyDenseFeatures(t_describe, t_mask.shape[::-1], target.size, mask=t_full_mask, extras=extras),
-        )
+        Ms, Mt = (np.vstack([_canvas_map(p.frame, extent), [0, 0, 1]]) for p in (s, t))
+        return np.linalg.inv(Mt) @ np.vstack([A, [0, 0, 1]]) @ Ms, A, float(best_score)
 
     def _describer(
-        self, img: np.ndarray, mask: np.ndarray, to_object: np.ndarray, scale: float
+        self, lab: np.ndarray, mask: np.ndarray, to_object: np.ndarray, scale: float
     ) -> Callable[[np.ndarray], np.ndarray]:
-        """The feature function of a working image's cells: flat indices ``(k,)`` → ``(k, C)`` float32.
+        """The feature function of a working image's cells: unique flat indices ``(k,)`` → ``(k, C)`` float32.
 
-        ``to_object`` (3, 3) maps its pixels to the target's object coordinates; ``scale`` is its own √area in
-        pixels (distances and densities are measured relative to the object's own size). The per-pixel
-        inputs need whole-image filters and are computed here; their random Fourier features, the bulk of
-        the cost, are per pixel, so only the cells asked for are evaluated.
+        ``lab`` ``(h, w, 3)`` is the working image in scaled CIE-Lab (:func:`_lab`), ``mask`` ``(h, w)`` its
+        object mask; ``to_object`` (3, 3) maps its pixels to the target's object coordinates; ``scale`` is
+        its own √area in pixels (distances and densities are measured relative to the object's own size).
+        The per-pixel inputs need whole-image filters and are computed here; their random Fourier features,
+        the bulk of the cost, are per pixel, so only the cells asked for are evaluated, each once.
         """
         h, w = mask.shape
         vv, uu = np.mgrid[0:h, 0:w].astype(np.float64)
@@ -283,7 +304,7 @@ class OfflineBackend:
         signed = ((inside - outside) / scale)[..., None]
         sigma = max(DENSITY_RADIUS * scale, 0.5)
         density = cv2.GaussianBlur(mask.astype(np.float32), (0, 0), sigma)[..., None]
-        colour = cv2.GaussianBlur(_lab(img), (0, 0), 1.5)
+        colour = cv2.GaussianBlur(lab, (0, 0), 1.5)
         # (per-pixel inputs (h·w, D) float32, kernel length scale, frequency seed, block weight) in channel order
         blocks = [
             (pos, POSITION_SCALE, self.seed, BLOCK_WEIGHTS["position"]),
@@ -293,8 +314,15 @@ class OfflineBackend:
         ]
         blocks = [(v.reshape(h * w, -1).astype(np.float32), ell, seed, np.float32(wt)) for v, ell, seed, wt in blocks]
 
+        done = np.zeros(h * w, bool)
+        rows = np.empty((h * w, 2 * N_FREQUENCIES * len(blocks)), np.float32)
+
         def describe(index: np.ndarray) -> np.ndarray:
-            return np.concatenate([wt * _rff(v[index], ell, seed) for v, ell, seed, wt in blocks], axis=1)
+            todo = index[~done[index]]
+            if len(todo):
+                rows[todo] = np.concatenate([wt * _rff(v[todo], ell, seed) for v, ell, seed, wt in blocks], axis=1)
+                done[todo] = True
+            return rows[index]
 
         return describe
 
@@ -305,14 +333,45 @@ def _extent(mask: np.ndarray, frame: ObjectFrame) -> float:
     return float(np.abs(obj).max() * 1.1 + 0.05)
 
 
-def _canvas_stack(img: np.ndarray, mask: np.ndarray, M: np.ndarray) -> np.ndarray:
-    """``(CANVAS, CANVAS, 5)`` float32: mask, Lab colour × mask, gradient magnitude."""
+def _canvas_layers(lab: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """``(h, w, 5)`` float32 layers of a working image compared on the canvas: mask, Lab colour × mask,
+    gradient magnitude × mask."""
     m = mask.astype(np.float32)
-    lab = _lab(img)
     gray = lab[..., 0]
     grad = np.hypot(cv2.Sobel(gray, cv2.CV_32F, 1, 0), cv2.Sobel(gray, cv2.CV_32F, 0, 1))
-    stack = np.dstack([m, lab * m[..., None], grad * m])
-    return cv2.warpAffine(stack, M, (CANVAS, CANVAS), flags=cv2.INTER_LINEAR)
+    return np.dstack([m, lab * m[..., None], grad * m])
+
+
+@dataclass
+class _Prepared:
+    """One view at the working resolution, with what registration needs of it alone.
+
+    Attributes:
+        lab: ``(h, w, 3)`` float32 working image in scaled CIE-Lab.
+        mask: ``(h, w)`` bool working mask.
+        full_mask: ``(H, W)`` bool mask at the view's size (estimated when the view has none).
+        frame: the working mask's object frame.
+        extent: half-side of the object in its frame (units of √area) the canvas must cover.
+        layers: ``(h, w, 5)`` :func:`_canvas_layers`.
+    """
+
+    lab: np.ndarray
+    mask: np.ndarray
+    full_mask: np.ndarray
+    frame: ObjectFrame
+    extent: float
+    layers: np.ndarray
+
+    @classmethod
+    def of(cls, view: ImageView) -> _Prepared:
+        img, mask, full_mask = _working(view)
+        frame = object_frame(mask)
+        lab = _lab(img)
+        return cls(lab, mask, full_mask, frame, _extent(mask, frame), _canvas_layers(lab, mask))
+
+    def canvas(self, extent: float) -> np.ndarray:
+        """``(CANVAS, CANVAS, 5)`` float32 layers on the canvas covering object coordinates [−extent, extent]²."""
+        return cv2.warpAffine(self.layers, _canvas_map(self.frame, extent), (CANVAS, CANVAS), flags=cv2.INTER_LINEAR)
 
 
 def _agreement(a: np.ndarray, b: np.ndarray) -> float:
