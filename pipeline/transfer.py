@@ -59,10 +59,12 @@ class TransferResult:
 def cosine_at(vectors: np.ndarray, target: DenseFeatures, pixels: np.ndarray) -> np.ndarray:
     """Cosine similarity of each vector with the bilinearly upsampled target map at some of its pixels.
 
-    Upsampling is linear and per pixel, so the upsampled feature vector at a pixel is the bilinear sample of
-    its (at most 4) neighbouring cells (:meth:`DenseFeatures.sample`, ``cv2.resize``'s mapping): the result
-    equals "upsample the whole map, normalise, read the pixels" without the ``C × H × W`` upsampled map, and
-    a backend with :class:`~pipeline.features.base.LazyDenseFeatures` describes only the cells it touches.
+    Upsampling is linear and per pixel: the upsampled vector at a pixel is ``f = Σ_i w_i f_i`` over the 4
+    cells of its stencil (:meth:`DenseFeatures.bilinear`, ``cv2.resize``'s mapping), so ``v · f = Σ_i w_i
+    (v · f_i)`` and ``‖f‖² = Σ_ij w_i w_j (f_i · f_j)``. Only the cell dot products of the stencils the
+    pixels use are computed: the result equals "upsample the whole map, normalise, read the pixels" without
+    the ``C × H × W`` upsampled map, and a :class:`~pipeline.features.base.LazyDenseFeatures` backend
+    describes only the cells it touches.
 
     Args:
         vectors: ``(n, C)`` source feature vectors.
@@ -77,9 +79,15 @@ def cosine_at(vectors: np.ndarray, target: DenseFeatures, pixels: np.ndarray) ->
     pixels = np.asarray(pixels, dtype=np.float64).reshape(-1, 2)
     out = np.empty((len(v), len(pixels)), np.float32)
     for i in range(0, len(pixels), _PIXEL_CHUNK):
-        f = target.sample(pixels[i : i + _PIXEL_CHUNK]).astype(np.float64)
-        f /= np.maximum(np.linalg.norm(f, axis=1, keepdims=True), 1e-12)
-        out[:, i : i + _PIXEL_CHUNK] = v @ f.T
+        index, weights = target.bilinear(pixels[i : i + _PIXEL_CHUNK])
+        # Neighbouring pixels share stencils; a stencil is fixed by its top-left cell.
+        _, first, stencil = np.unique(index[0], return_index=True, return_inverse=True)
+        f = target.cells(index[:, first]).astype(np.float64)  # (4, S, C)
+        gram = np.einsum("isc,jsc->sij", f, f)[stencil]  # (p, 4, 4)
+        dots = np.einsum("isc,nc->nis", f, v)[:, :, stencil]  # (n, 4, p)
+        num = np.einsum("ip,nip->np", weights, dots)
+        norm = np.sqrt(np.maximum(np.einsum("ip,pij,jp->p", weights, gram, weights), 0.0))
+        out[:, i : i + _PIXEL_CHUNK] = num / np.maximum(norm, 1e-12)
     return out
 
 

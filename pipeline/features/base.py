@@ -94,11 +94,12 @@ class DenseFeatures:
         """Feature vectors ``(..., C)`` float32 of the cells with flat indices ``index`` (``y · w + x``)."""
         return np.moveaxis(self.features.reshape(self.features.shape[0], -1)[:, index], 0, -1)
 
-    def sample(self, pixels: np.ndarray) -> np.ndarray:
-        """Bilinear feature vectors ``(n, C)`` at pixels ``(n, 2)``, borders clamped (as upsampling does).
+    def bilinear(self, pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The bilinear stencil of pixels ``(n, 2)`` (u, v) on the cells, borders clamped (as upsampling does).
 
-        The value at a pixel equals that of :meth:`upsampled` there (``cv2.resize``'s INTER_LINEAR mapping),
-        so a per-pixel quantity of the upsampled map can be computed at just the pixels it is needed at.
+        Returns:
+            ``(4, n)`` int flat indices (``y · w + x``) of the top-left, top-right, bottom-left and
+            bottom-right cells, a function of the top-left one; their ``(4, n)`` float64 weights.
         """
         (w, h) = self.grid_size
         xy = self.cell_of(np.asarray(pixels, dtype=np.float64).reshape(-1, 2))
@@ -106,11 +107,19 @@ class DenseFeatures:
         y = np.clip(xy[:, 1], 0, h - 1)
         x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
         x1, y1 = np.minimum(x0 + 1, w - 1), np.minimum(y0 + 1, h - 1)
-        ax, ay = (x - x0)[:, None], (y - y0)[:, None]
-        f00, f01, f10, f11 = self.cells(np.stack([y0 * w + x0, y0 * w + x1, y1 * w + x0, y1 * w + x1]))
-        top = f00 * (1 - ax) + f01 * ax
-        bottom = f10 * (1 - ax) + f11 * ax
-        return (top * (1 - ay) + bottom * ay).astype(np.float32)
+        ax, ay = x - x0, y - y0
+        index = np.stack([y0 * w + x0, y0 * w + x1, y1 * w + x0, y1 * w + x1])
+        weights = np.stack([(1 - ax) * (1 - ay), ax * (1 - ay), (1 - ax) * ay, ax * ay])
+        return index, weights
+
+    def sample(self, pixels: np.ndarray) -> np.ndarray:
+        """Bilinear feature vectors ``(n, C)`` at pixels ``(n, 2)``, borders clamped (as upsampling does).
+
+        The value at a pixel equals that of :meth:`upsampled` there (``cv2.resize``'s INTER_LINEAR mapping),
+        so a per-pixel quantity of the upsampled map can be computed at just the pixels it is needed at.
+        """
+        index, weights = self.bilinear(pixels)
+        return np.einsum("kn,knc->nc", weights, self.cells(index)).astype(np.float32)
 
     def upsampled(self, size: tuple[int, int] | None = None) -> np.ndarray:
         """``(H, W, C)`` float32 map resized bilinearly to ``size`` (default: the image size)."""
