@@ -2,9 +2,10 @@ import numpy as np
 import pytest
 
 from pipeline.features import DenseFeatures, ImageView
+from pipeline.features.base import LazyDenseFeatures
 from pipeline.features.offline import OfflineBackend, estimate_mask
 from pipeline.testing.runtime_data import inside_points, sim_view, similarity_pair, synthetic_object
-from pipeline.transfer import TTA_VARIANTS, augment, cosine_maps, transfer_points
+from pipeline.transfer import TTA_VARIANTS, augment, cosine_at, cosine_maps, transfer_points
 
 BACKEND = OfflineBackend()
 
@@ -124,3 +125,47 @@ def test_mask_estimation_from_depth():
     assert estimate_mask(img, depth, seed=np.array([10.0, 12.0]))[5:20, 5:20].all()
     assert not estimate_mask(img, depth, seed=np.array([10.0, 12.0]))[mask].any()
     assert (estimate_mask(img, depth) == est).all()  # no seed: the big central one
+
+
+def test_cosine_at_equals_the_maps_at_those_pixels_and_cosine_maps_resizes():
+    import cv2
+
+    rng = np.random.default_rng(1)
+    F = rng.normal(size=(40, 6, 9)).astype(np.float32)
+    feats = DenseFeatures(F, (31, 20))
+    v = rng.normal(size=(2, 40))
+    maps = cosine_maps(v, feats)
+    pixels = np.array([[0.0, 0.0], [30.0, 19.0], [12.0, 7.0], [5.0, 18.0]])
+    np.testing.assert_allclose(cosine_at(v, feats, pixels), maps[:, [0, 19, 7, 18], [0, 30, 12, 5]], atol=1e-6)
+    up = cv2.resize(np.ascontiguousarray(F.transpose(1, 2, 0)), (13, 11))  # another output size
+    ref = np.einsum("hwc,nc->nhw", up / np.linalg.norm(up, axis=2, keepdims=True),
+                    v / np.linalg.norm(v, axis=1, keepdims=True))
+    np.testing.assert_allclose(cosine_maps(v, feats, (13, 11)), ref, atol=1e-5)
+
+
+def test_lazy_features_equal_the_whole_map_and_describe_each_cell_once():
+    rng = np.random.default_rng(2)
+    F = rng.normal(size=(8, 5, 7)).astype(np.float32)
+    asked = []
+
+    def describe(index):
+        asked.extend(index.tolist())
+        return F.reshape(8, -1)[:, index].T
+
+    lazy = LazyDenseFeatures(describe, (7, 5), (21, 15))
+    eager = DenseFeatures(F, (21, 15))
+    pixels = rng.uniform(-0.5, 20.5, size=(30, 2)) * [1, 14 / 20]
+    np.testing.assert_array_equal(lazy.sample(pixels), eager.sample(pixels))
+    assert len(asked) == len(set(asked)) < 35
+    np.testing.assert_array_equal(lazy.features, F)
+
+
+def test_offline_dense_pairs_equal_dense_pair_per_source():
+    (s, sm), (t, tm), _ = similarity_pair(5, size=80)
+    sources = [augment(ImageView(s, sm), np.zeros((1, 2)), flip, k)[0] for _, flip, k in TTA_VARIANTS[::3]]
+    pairs = BACKEND.dense_pairs(sources, ImageView(t, tm))
+    for source, (src_f, tgt_f) in zip(sources, pairs, strict=True):
+        one_s, one_t = BACKEND.dense_pair(source, ImageView(t, tm))
+        np.testing.assert_array_equal(src_f.features, one_s.features)
+        np.testing.assert_array_equal(tgt_f.features, one_t.features)
+        assert src_f.extras == one_s.extras == tgt_f.extras
