@@ -24,7 +24,7 @@ from pipeline.features.base import DenseFeatures, DenseMatcher, ImageView, dense
 
 Fuse = Literal["median", "mean", "best"]
 
-# Pixels upsampled at a time: bounds the memory of a whole-image map to a few chunk × C arrays.
+# Pixels evaluated at a time: bounds the stencil arrays of a whole-image map (at most 4 × chunk × C floats).
 _PIXEL_CHUNK = 16384
 
 

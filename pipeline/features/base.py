@@ -157,6 +157,7 @@ class LazyDenseFeatures(DenseFeatures):
 
     @functools.cached_property
     def features(self) -> np.ndarray:  # type: ignore[override]
+        """The whole ``(C, h, w)`` float32 map, every cell described (once, on first access)."""
         w, h = self._grid_size
         return np.ascontiguousarray(self._describe(np.arange(w * h)).T.reshape(-1, h, w))
 

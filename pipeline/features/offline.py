@@ -11,8 +11,9 @@ Every block is invariant to rotation, scale and translation of the object in the
 centroid, √area and principal axes give a normalised object frame; the source frame is then aligned to the
 target frame by testing the frame's ambiguities (180° turn, reflection; a full rotation sweep for round
 masks), scored by mask IoU plus colour and edge agreement on a normalised canvas, and refined with an
-affine ECC on blurred masks. Every pixel of both images is then described in the *target's* normalised
-frame by random Fourier features (a Gaussian kernel under cosine similarity) of
+affine ECC on blurred masks. Every pixel of both images is then described (on demand: the transfer only
+asks for the cells it samples) in the *target's* normalised frame by random Fourier features (a Gaussian
+kernel under cosine similarity) of
 
 - its registered position (units of √area),
 - its signed distance to the mask boundary,
@@ -286,7 +287,7 @@ class OfflineBackend:
     def _describer(
         self, lab: np.ndarray, mask: np.ndarray, to_object: np.ndarray, scale: float
     ) -> Callable[[np.ndarray], np.ndarray]:
-        """The feature function of a working image's cells: unique flat indices ``(k,)`` → ``(k, C)`` float32.
+        """The feature function of a working image's cells: flat indices ``(k,)`` → ``(k, C)`` float32.
 
         ``lab`` ``(h, w, 3)`` is the working image in scaled CIE-Lab (:func:`_lab`), ``mask`` ``(h, w)`` its
         object mask; ``to_object`` (3, 3) maps its pixels to the target's object coordinates; ``scale`` is
