@@ -62,9 +62,9 @@ def cosine_at(vectors: np.ndarray, target: DenseFeatures, pixels: np.ndarray) ->
     Upsampling is linear and per pixel: the upsampled vector at a pixel is ``f = Σ_i w_i f_i`` over the 4
     cells of its stencil (:meth:`DenseFeatures.bilinear`, ``cv2.resize``'s mapping), so ``v · f = Σ_i w_i
     (v · f_i)`` and ``‖f‖² = Σ_ij w_i w_j (f_i · f_j)``. Only the cell dot products of the stencils the
-    pixels use are computed: the result equals "upsample the whole map, normalise, read the pixels" without
-    the ``C × H × W`` upsampled map, and a :class:`~pipeline.features.base.LazyDenseFeatures` backend
-    describes only the cells it touches.
+    pixels use are computed (float32, as the features): the result equals "upsample the whole map,
+    normalise, read the pixels" up to float rounding without the ``C × H × W`` upsampled map, and a
+    :class:`~pipeline.features.base.LazyDenseFeatures` backend describes only the cells it touches.
 
     Args:
         vectors: ``(n, C)`` source feature vectors.
@@ -74,20 +74,22 @@ def cosine_at(vectors: np.ndarray, target: DenseFeatures, pixels: np.ndarray) ->
     Returns:
         ``(n, P)`` float32 in [−1, 1].
     """
-    v = np.asarray(vectors, dtype=np.float64)
+    v = np.asarray(vectors, dtype=np.float32)
     v = v / np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-12)
     pixels = np.asarray(pixels, dtype=np.float64).reshape(-1, 2)
     out = np.empty((len(v), len(pixels)), np.float32)
     for i in range(0, len(pixels), _PIXEL_CHUNK):
-        index, weights = target.bilinear(pixels[i : i + _PIXEL_CHUNK])
+        index, w = target.bilinear(pixels[i : i + _PIXEL_CHUNK])
         # Neighbouring pixels share stencils; a stencil is fixed by its top-left cell.
         _, first, stencil = np.unique(index[0], return_index=True, return_inverse=True)
-        f = target.cells(index[:, first]).astype(np.float64)  # (4, S, C)
-        gram = np.einsum("isc,jsc->sij", f, f)[stencil]  # (p, 4, 4)
-        dots = np.einsum("isc,nc->nis", f, v)[:, :, stencil]  # (n, 4, p)
-        num = np.einsum("ip,nip->np", weights, dots)
-        norm = np.sqrt(np.maximum(np.einsum("ip,pij,jp->p", weights, gram, weights), 0.0))
-        out[:, i : i + _PIXEL_CHUNK] = num / np.maximum(norm, 1e-12)
+        f = target.cells(index[:, first])  # (4, S, C) float32
+        num = np.einsum("ip,ipn->np", w, (f @ v.T)[:, stencil])  # (n, p)
+        sq = np.zeros(len(stencil))  # ‖f‖² per pixel from the 10 distinct corner products
+        for a in range(4):
+            for b in range(a, 4):
+                g = np.einsum("sc,sc->s", f[a], f[b])[stencil]
+                sq += (1 if a == b else 2) * w[a] * w[b] * g
+        out[:, i : i + _PIXEL_CHUNK] = num / np.maximum(np.sqrt(np.maximum(sq, 0.0)), 1e-12)
     return out
 
 
