@@ -30,7 +30,6 @@ from pathlib import Path
 
 import numpy as np
 
-from membank._native import import_open3d
 from membank.camera import depth_to_points
 from pipeline.grasp import GRASPNET_TO_TOOL, Grasp, gaussian_attention, grasps_from_array, orientation_distance
 from pipeline.observation import Observation
@@ -120,38 +119,37 @@ def build_scene_cloud(
     ``target_mask`` (N,) bool marks the points seeds may come from (default: every non-table point).
     """
     cfg = config or CandidateConfig()
-    o3d = import_open3d()
     pts = np.asarray(points_cam, dtype=np.float64).reshape(-1, 3)
     flags = np.ones(len(pts), bool) if target_mask is None else np.asarray(target_mask, bool).reshape(-1)
-    keep = np.all(np.isfinite(pts), axis=1) & (pts[:, 2] > cfg.min_range) & (pts[:, 2] < cfg.max_range)
+    with np.errstate(invalid="ignore"):
+        keep = (pts[:, 2] > cfg.min_range) & (pts[:, 2] < cfg.max_range)  # NaN (no reading) compares False
     expected_up, T = None, None
     if T_base_cam is not None:
         T = np.asarray(T_base_cam, dtype=np.float64)
         expected_up = T[:3, :3].T @ np.array([0.0, 0.0, 1.0])
 
-    def in_workspace(idx: np.ndarray) -> np.ndarray:
+    def in_workspace(points: np.ndarray, idx: np.ndarray) -> np.ndarray:
         if T is None:
             return idx
-        base = pts[idx] @ T[:3, :3].T + T[:3, 3]
+        base = points[idx] @ T[:3, :3].T + T[:3, 3]
         ok = np.all((base >= cfg.workspace_lower) & (base <= cfg.workspace_upper), axis=1)
         return idx[ok & (np.hypot(base[:, 0], base[:, 1]) > cfg.robot_base_radius)]
 
-    on_target = in_workspace(np.flatnonzero(keep & flags)) if target_mask is not None else []
+    idx = np.flatnonzero(keep)
+    on_target = in_workspace(pts, idx[flags[idx]]) if target_mask is not None else []
     if len(on_target):
         # Only what the hand can meet around the target matters (and a patch of table for the plane fit).
         lo, hi = pts[on_target].min(axis=0), pts[on_target].max(axis=0)
         reach = cfg.gripper.max_width + cfg.gripper.finger_length + cfg.gripper.palm_thickness + cfg.approach_clearance
-        keep &= np.all((pts >= lo - reach) & (pts <= hi + reach), axis=1)
-    kept = in_workspace(np.flatnonzero(keep))
+        idx = idx[np.all((pts[idx] >= lo - reach) & (pts[idx] <= hi + reach), axis=1)]
+    if len(idx) < 3:
+        raise ValueError("no depth points left in the workspace to sample grasps from")
+    # Downsampled first: the workspace test then runs on a few voxel centres, not on every pixel.
+    pts, flags = _voxel_downsample(pts[idx], flags[idx], cfg.voxel_size)
+    kept = in_workspace(pts, np.arange(len(pts)))
     pts, flags = pts[kept], flags[kept]
     if len(pts) < 3:
         raise ValueError("no depth points left in the workspace to sample grasps from")
-    pts, flags = _voxel_downsample(pts, flags, cfg.voxel_size)
-
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
-    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=cfg.normal_radius, max_nn=24))
-    pcd.orient_normals_towards_camera_location(np.zeros(3))
-    normals = np.asarray(pcd.normals)
 
     table = np.zeros(len(pts), bool)
     up = -np.array([0.0, 0.0, 1.0]) if expected_up is None else expected_up
@@ -166,7 +164,39 @@ def build_scene_cloud(
         if big and aligned:
             up, offset = n, d
             table = pts @ n + d < cfg.table_distance
+    # Table points are neither seeds nor obstacles: only the others need a normal (from all neighbours).
+    normals = np.tile(-up / np.linalg.norm(up), (len(pts), 1))
+    normals[~table] = estimate_normals(pts, np.flatnonzero(~table), cfg.normal_radius, _NORMAL_NEIGHBOURS)
     return SceneCloud(pts, normals, table, flags & ~table, up / np.linalg.norm(up), offset, T)
+
+
+def estimate_normals(points: np.ndarray, query: np.ndarray, radius: float, max_nn: int) -> np.ndarray:
+    """``(len(query), 3)`` unit normals of ``points[query]`` (``points`` (N, 3), camera frame), oriented toward
+    the camera at the origin: the least-variance axis of the (at most) ``max_nn`` nearest points within
+    ``radius`` — kNN PCA, as open3d's ``estimate_normals`` with a hybrid search. A point with fewer than
+    three neighbours gets the direction to the camera."""
+    from scipy.spatial import cKDTree
+
+    q = points[query]
+    if len(q) == 0:
+        return np.zeros((0, 3))
+    tree = cKDTree(points, balanced_tree=False, compact_nodes=False)  # built for one query: the cheap build
+    dist, nbr = tree.query(q, k=min(max_nn, len(points)), distance_upper_bound=radius)
+    dist, nbr = dist.reshape(len(q), -1), nbr.reshape(len(q), -1)
+    valid = np.isfinite(dist)
+    P = points[np.where(valid, nbr, 0)]  # (n, k, 3)
+    w = valid[..., None].astype(np.float64)
+    count = np.maximum(w.sum(axis=1), 1.0)  # (n, 1)
+    centred = (P - ((P * w).sum(axis=1) / count)[:, None]) * w
+    cov = np.einsum("nki,nkj->nij", centred, centred) / count[:, :, None]
+    normals = np.linalg.eigh(cov)[1][:, :, 0]
+    toward = -q / np.maximum(np.linalg.norm(q, axis=1, keepdims=True), 1e-12)
+    few = valid.sum(axis=1) < 3
+    normals[few] = toward[few]
+    return normals * np.where(np.einsum("ij,ij->i", normals, toward) < 0, -1.0, 1.0)[:, None]
+
+
+_RANSAC_SAMPLE = 4096  # points the RANSAC hypotheses are ranked on
 
 
 def fit_plane_ransac(points: np.ndarray, distance: float, iterations: int, seed: int) -> tuple[np.ndarray, float, int]:
@@ -186,18 +216,21 @@ def fit_plane_ransac(points: np.ndarray, distance: float, iterations: int, seed:
     normals = normals[ok] / length[ok, None]
     offsets = -np.einsum("ij,ij->i", normals, a[ok])
 
-    counts = np.zeros(len(normals), int)
-    for start in range(0, len(points), 8192):  # (chunk, planes) at a time: bounded memory
-        counts += (np.abs(points[start : start + 8192] @ normals.T + offsets) < distance).sum(axis=0)
+    # Hypotheses are ranked on a fixed random sample: a table-sized plane's share of it is its share of
+    # the cloud to within a percent, at a fraction of the cost; the winner is then refitted on every point.
+    sample = points if len(points) <= _RANSAC_SAMPLE else points[rng.choice(len(points), _RANSAC_SAMPLE, replace=False)]
+    counts = (np.abs(sample @ normals.T + offsets) < distance).sum(axis=0)
     best = int(np.argmax(counts))
     on = np.abs(points @ normals[best] + offsets[best]) < distance
     centre = points[on].mean(axis=0)
     n = np.linalg.svd(points[on] - centre, full_matrices=False)[2][2]
     d = -float(n @ centre)
     count = int((np.abs(points @ n + d) < distance).sum())
-    if count < int(counts[best]):
-        n, d, count = normals[best], float(offsets[best]), int(counts[best])
+    best_count = int(on.sum())
+    if count < best_count:
+        n, d, count = normals[best], float(offsets[best]), best_count
     return n, d, count
+
 
 
 def _perpendicular(a: np.ndarray) -> np.ndarray:
@@ -237,6 +270,9 @@ def _frames(approaches: np.ndarray, num_angles: int) -> np.ndarray:
     return np.stack([x, y, z], axis=-1).reshape(-1, 3, 3)
 
 
+_NORMAL_NEIGHBOURS = 24  # max_nn of the normals' kNN PCA
+# The hand's path behind the jaws is checked on a cloud this many times coarser: it only has to be empty.
+_FAR_VOXEL_FACTOR = 2
 _BIN = 0.004  # m: resolution of the occupancy profile along the closing axis
 
 
@@ -259,13 +295,58 @@ def _segment_min(values: np.ndarray, segment: np.ndarray, n: int, fill: float) -
     return out
 
 
+def _frame_pairs(
+    P: np.ndarray, N: np.ndarray | None, approaches: np.ndarray, ref: np.ndarray, other: np.ndarray, A: int,
+    x_range: tuple[float, float], across: float, z_max: float | tuple[float, float, float],
+    cos_friction: float = 1.0, alive: np.ndarray | None = None,
+) -> tuple[np.ndarray, ...]:
+    """Neighbours ``P`` (n, 3) (relative to the seed; normals ``N`` or None) as (frame, neighbour) pairs in
+    grasp coordinates x (approach), y (closing), z (height): those within ``x_range`` along the approach,
+    ``across`` of its axis and ``z_max`` in height (or ``(z_max, x_front, z_front)``: ``z_front`` beyond
+    ``x_front`` along the approach), for frames ``f = approach · A + angle`` (only the ``alive`` (K·A,)
+    ones if given).
+
+    The frame of angle θ has y = cos θ·ref + sin θ·other and z = x × y = cos θ·other − sin θ·ref (see
+    :func:`_frames`; ``ref``, ``other`` (K, 3) per approach), so a pair's coordinates under every angle come
+    from two dot products. Returns ``(x, y, z, frame, good)`` (m,) each; ``good``: the normal lies within
+    the friction cone of the closing axis (None without normals)."""
+    along = approaches @ P.T  # (K, n)
+    radial2 = np.einsum("ij,ij->i", P, P)[None] - along**2
+    inside = (along >= x_range[0]) & (along <= x_range[1]) & (radial2 <= across**2)
+    if alive is not None:
+        inside &= alive.reshape(len(approaches), A).any(axis=1)[:, None]
+    ki, pi = np.nonzero(inside)
+    Pk = P[pi]
+    p_ref, p_other = np.einsum("ij,ij->i", Pk, ref[ki]), np.einsum("ij,ij->i", Pk, other[ki])
+    theta = np.pi * np.arange(A) / A
+    cos, sin = np.cos(theta), np.sin(theta)
+    z_all = p_other[:, None] * cos - p_ref[:, None] * sin  # (m, A)
+    if isinstance(z_max, tuple):
+        z_back, x_front, z_front = z_max
+        keep = np.abs(z_all) <= np.where(along[ki, pi] > x_front, z_front, z_back)[:, None]
+    else:
+        keep = np.abs(z_all) <= z_max
+    if alive is not None:
+        keep &= alive.reshape(len(approaches), A)[ki]
+    e, angle = np.nonzero(keep)
+    frame = ki[e] * A + angle
+    x, y, z = along[ki[e], pi[e]], p_ref[e] * cos[angle] + p_other[e] * sin[angle], z_all[e, angle]
+    good = None
+    if N is not None:
+        Nk = N[pi]
+        n_ref, n_other = np.einsum("ij,ij->i", Nk, ref[ki]), np.einsum("ij,ij->i", Nk, other[ki])
+        good = cos_friction < np.abs(n_ref[e] * cos[angle] + n_other[e] * sin[angle])
+    return x, y, z, frame, good
+
+
 def _evaluate_seed(
-    points: np.ndarray, normals: np.ndarray, tree, seed: np.ndarray, up: np.ndarray, plane_offset: float | None,
-    cfg: CandidateConfig, approaches: np.ndarray, cos_friction: float,
+    points: np.ndarray, normals: np.ndarray, tree, far_points: np.ndarray, far_tree, seed: np.ndarray,
+    up: np.ndarray, plane_offset: float | None, cfg: CandidateConfig, approaches: np.ndarray, cos_friction: float,
 ) -> _SeedGrasps | None:
     """Every (approach × in-plane angle × depth) grasp at ``seed`` (3,) that passes the checks, with its score.
 
-    ``points``/``normals`` (N, 3) are the obstacles (the scene minus the table; ``tree`` indexes them).
+    ``points``/``normals`` (N, 3) are the obstacles (the scene minus the table; ``tree`` indexes them),
+    ``far_points`` (M, 3) the same at a coarser voxel size (``far_tree``) for the hand's path behind the jaws.
     Frames are indexed ``f = approach · A + angle`` (A in-plane angles) and each check is one batched pass
     over flat (frame, neighbour) pairs, kept only where the check can still matter: the occupancy profile
     sees the thin slab between the jaws, the collision tests only frames whose cluster fits the gripper and
@@ -277,9 +358,6 @@ def _evaluate_seed(
     across = float(np.hypot(max(g.palm_width, g.max_width + 2 * g.finger_thickness) / 2,
                             max(g.palm_depth, g.finger_height) / 2))
     back = g.finger_length + g.palm_thickness + cfg.approach_clearance
-    nbr = np.asarray(tree.query_ball_point(seed, float(np.hypot(across, back + max(cfg.depths)))), dtype=int)
-    P_all = points[nbr] - seed
-    N_all = normals[nbr]
     half = g.max_width / 2 + g.finger_thickness
     ft, fh = g.finger_thickness, g.finger_height / 2
     depth_list = np.asarray(cfg.depths, dtype=np.float64)
@@ -291,31 +369,20 @@ def _evaluate_seed(
     centre_bin = int(half // _BIN)
     rotations = _frames(approaches, cfg.num_angles).reshape(len(approaches), -1, 3, 3)
     K, A = rotations.shape[:2]
-
-    # Per approach: the neighbours the hand can meet (within its cross-section, from its start pose to the
-    # fingertips) as (frame, neighbour) pairs in grasp coordinates x (approach), y (closing), z (height);
-    # only pairs within the height of a finger or the palm, as every check below asks that.
     z_max = max(fh, g.palm_depth / 2)
-    xs, ys, zs, good, frame_of = [], [], [], [], []
-    for k, a in enumerate(approaches):
-        along = P_all @ a
-        span = np.flatnonzero((along >= d_lo - back) & (along <= d_hi))
-        near = span[np.linalg.norm(P_all[span] - along[span, None] * a, axis=1) <= across]
-        if len(near) < cfg.min_points:
-            continue
-        P, N = P_all[near], N_all[near]
-        R = rotations[k]
-        z_k = P @ R[:, :, 2].T  # (n, A)
-        i, angle = np.nonzero(np.abs(z_k) <= z_max)
-        xs.append(along[near][i])
-        ys.append((P @ R[:, :, 1].T)[i, angle])
-        zs.append(z_k[i, angle])
-        good.append(cos_friction < np.abs((N @ R[:, :, 1].T)[i, angle]))
-        frame_of.append(k * A + angle)
-    if not xs:
+
+    # Pairs near the jaws (from the fingertips back to the finger roots at the shallowest depth) come from
+    # the fine cloud; the collision tests further back along the approach, from the coarse one and only
+    # for frames still alive after the jaw tests.
+    near_back = g.finger_length - d_lo
+    ref, other = rotations[:, 0, :, 1], rotations[:, 0, :, 2]  # (K, 3): y and z of angle 0
+    nbr = np.asarray(tree.query_ball_point(seed, float(np.hypot(across, g.finger_length + d_hi))), dtype=int)
+    # Beyond the palm's face at the deepest grasp only the fingers pass: there, only a finger's height.
+    heights = (z_max, d_hi - g.finger_length, fh)
+    x, y, z, frame_of, good = _frame_pairs(points[nbr] - seed, normals[nbr], approaches, ref, other, A,
+                                           (-near_back, d_hi), across, heights, cos_friction)
+    if len(x) == 0:
         return None
-    x, y, z = np.concatenate(xs), np.concatenate(ys), np.concatenate(zs)
-    good, frame_of = np.concatenate(good), np.concatenate(frame_of)
     F = K * A
     FD = F * D
 
@@ -366,7 +433,15 @@ def _evaluate_seed(
 
     # Finger columns (everything a finger passes through from its start pose to the grasp) and the palm
     # column must be empty; only frames still ok are tested.
-    live = ok.reshape(F, D).any(axis=1)[frame_of]
+    alive = ok.reshape(F, D).any(axis=1)
+    if not alive.any():
+        return None
+    far_nbr = np.asarray(far_tree.query_ball_point(seed, float(np.hypot(across, back + d_hi))), dtype=int)
+    fx, fy, fz, f_frame, _ = _frame_pairs(far_points[far_nbr] - seed, None, approaches, ref, other, A,
+                                          (d_lo - back, -near_back), across, z_max, alive=alive)
+    x, y, z, frame_of = (np.concatenate(v) for v in ((x, fx), (y, fy), (z, fz), (frame_of, f_frame)))
+    near_z = np.abs(z) < fh
+    live = alive[frame_of]
     e = np.flatnonzero(live & near_z & (x >= d_lo - g.finger_length - cfg.approach_clearance))
     xe, fde = x[e][:, None], frame_of[e][:, None] * D + np.arange(D)
     yc, we = np.abs(y[e][:, None] - c[fde]), w[fde]
@@ -507,12 +582,14 @@ def candidates_from_cloud(
     obstacle = ~cloud.table
     points, normals = cloud.points[obstacle], cloud.normals[obstacle]
     tree = cKDTree(points)
+    far_points = _voxel_downsample(points, np.ones(len(points), bool), _FAR_VOXEL_FACTOR * cfg.voxel_size)[0]
+    far_tree = cKDTree(far_points)
     cos_friction = np.cos(np.radians(cfg.friction_deg))
     found = []
     for s in seeds:
         approaches = _approach_directions(cloud.up, cloud.normals[s], cfg)
-        seed_grasps = _evaluate_seed(points, normals, tree, cloud.points[s], cloud.up, cloud.plane_offset, cfg,
-                                     approaches, cos_friction)
+        seed_grasps = _evaluate_seed(points, normals, tree, far_points, far_tree, cloud.points[s], cloud.up,
+                                     cloud.plane_offset, cfg, approaches, cos_friction)
         if seed_grasps is not None:
             found.append(seed_grasps)
     if not found:
