@@ -13,6 +13,9 @@ import numpy as np
 
 # A pixel is in front of the plane when it is this much nearer the camera, metres.
 FRONT_MARGIN = 0.01
+# RANSAC on inverse depth: hypotheses are ranked on this many pixels, the best few on all of them.
+_RANKING_SAMPLE = 2048
+_FINALISTS = 8
 
 
 def _plane_depth(depth: np.ndarray, valid: np.ndarray, fit: np.ndarray, iterations: int) -> np.ndarray | None:
@@ -24,19 +27,21 @@ def _plane_depth(depth: np.ndarray, valid: np.ndarray, fit: np.ndarray, iteratio
     inv = 1.0 / depth[v, u]
     A = np.stack([u, v, np.ones_like(u)], axis=1).astype(np.float64)
     rng = np.random.default_rng(0)
-    best, best_in = None, -1
-    tol = np.median(inv) * 0.004  # ~4 mm at 1 m in inverse depth
-    for _ in range(iterations):
-        pick = rng.choice(len(u), 3, replace=False)
-        try:
-            coef = np.linalg.solve(A[pick], inv[pick])
-        except np.linalg.LinAlgError:
-            continue
-        n_in = int((np.abs(A @ coef - inv) < tol).sum())
-        if n_in > best_in:
-            best, best_in = coef, n_in
-    if best is None:
+    picks = rng.integers(0, len(u), size=(iterations, 3))
+    systems = A[picks]
+    # Pixel coordinates are integers, so a determinant is an integer: 0 exactly for collinear picks (a
+    # pixel drawn twice included), which have no plane.
+    solvable = np.abs(np.linalg.det(systems)) > 0.5
+    if not solvable.any():
         return None
+    coefs = np.linalg.solve(systems[solvable], inv[picks[solvable]][..., None])[..., 0]  # (k, 3)
+    tol = np.median(inv) * 0.004  # ~4 mm at 1 m in inverse depth
+    # Ranked on a fixed sample first; the few best are then counted on every pixel.
+    sample = rng.choice(len(u), _RANKING_SAMPLE, replace=False) if len(u) > _RANKING_SAMPLE else slice(None)
+    support = (np.abs(A[sample] @ coefs.T - inv[sample, None]) < tol).sum(axis=0)
+    finalists = np.sort(np.argsort(-support, kind="stable")[:_FINALISTS])
+    inliers = (np.abs(A @ coefs[finalists].T - inv[:, None]) < tol).sum(axis=0)
+    best = coefs[finalists[int(np.argmax(inliers))]]
     vv, uu = np.mgrid[0:h, 0:w]
     return 1.0 / np.maximum(best[0] * uu + best[1] * vv + best[2], 1e-9)
 

@@ -266,21 +266,24 @@ def select_object(
     labels = segment_objects(observation.depth)
     if not labels.any():
         return None
-    points = depth_to_points(observation.depth, observation.intrinsics, organised=True)
+    # Only the objects' pixels can be selected: the rays' geometry is computed for those alone.
+    vs, us = np.nonzero(labels)
+    lab = labels[vs, us]
+    z = observation.depth[vs, us].astype(np.float64)
+    points = observation.intrinsics.deproject(np.stack([us, vs], axis=1).astype(np.float64), z)
     rel = points - tip
     t = rel @ direction
-    perp = np.linalg.norm(rel - t[..., None] * direction, axis=-1)
-    ahead = (labels > 0) & (t > config.near_margin) & (t < config.max_range)
+    perp = np.linalg.norm(rel - t[:, None] * direction, axis=-1)
+    ahead = (t > config.near_margin) & (t < config.max_range)
     angle = np.where(ahead, np.degrees(np.arctan2(perp, np.maximum(t, 1e-9))), np.inf)
     ids = np.arange(1, int(labels.max()) + 1)
-    best = np.asarray(ndimage.minimum(angle, labels, ids), dtype=np.float64)
+    best = np.asarray(ndimage.minimum(angle, lab, ids), dtype=np.float64)
     if not np.isfinite(best).any() or best.min() > config.cone_deg:
         return None
-    at = [tuple(p) for p in ndimage.minimum_position(angle, labels, ids)]
+    at = np.asarray(ndimage.minimum_position(angle, lab, ids), dtype=int).reshape(-1)
     tied = [k for k in range(len(ids)) if best[k] <= min(best.min() + config.cone_tie_deg, config.cone_deg)]
     k = min(tied, key=lambda i: t[at[i]])
-    v, u = at[k]
-    return points[v, u].astype(np.float64), float(t[v, u]), labels == ids[k]
+    return points[at[k]].astype(np.float64), float(t[at[k]]), labels == ids[k]
 
 
 def intersect_depth(
