@@ -15,6 +15,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.fs as pafs
 
+from membank import schema
 from membank.storage import Location
 
 VIEWS = ("bank", "triplets")  # curated (flags and relabels applied), every stored row
@@ -49,7 +50,7 @@ def embeddings(con, model: str, ids: Sequence[str] | None) -> tuple[list[str], n
     if table.num_rows == 0:
         return [], np.zeros((0, 0), np.float32)
     # DuckDB may hand the column back as a variable-size list; every row has the same length.
-    flat = table.column("vector").combine_chunks().flatten().to_numpy(zero_copy_only=False)
+    flat = schema.numeric_values(table.column("vector").combine_chunks().flatten())
     return table.column("triplet_id").to_pylist(), flat.astype(np.float32).reshape(table.num_rows, -1)
 
 

@@ -190,8 +190,19 @@ def validate_table(table: pa.Table) -> pa.Table:
 def fixed_array(table: pa.Table, column: str, shape: tuple[int, ...], dtype: type = np.float32) -> np.ndarray:
     """A fixed-size-list column as ``(N, *shape)`` numpy, e.g. ``fixed_array(t, 'keypoints_3d', (21, 3))``."""
     col = table.column(column).combine_chunks()
-    flat = col.flatten().to_numpy(zero_copy_only=False).astype(dtype, copy=False)
-    return flat.reshape(len(col), *shape)
+    return numeric_values(col.flatten()).astype(dtype, copy=False).reshape(len(col), *shape)
+
+
+def numeric_values(values: pa.Array) -> np.ndarray:
+    """A numeric Arrow array as numpy. Without nulls, read straight from its data buffer: pyarrow's
+    ``to_numpy`` imports pandas, which alone costs a runtime process ~0.5 s of its cold start."""
+    t = values.type
+    kind = "f" if pa.types.is_floating(t) else "i" if pa.types.is_signed_integer(t) else \
+        "u" if pa.types.is_unsigned_integer(t) else None
+    if kind is None or values.null_count:
+        return values.to_numpy(zero_copy_only=False)
+    dtype = np.dtype(f"{kind}{t.bit_width // 8}")
+    return np.frombuffer(values.buffers()[1], dtype=dtype, count=len(values), offset=values.offset * dtype.itemsize)
 
 
 def keypoints_2d(table: pa.Table) -> np.ndarray:

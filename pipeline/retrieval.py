@@ -218,7 +218,8 @@ class Memory:
         """The decoded entries, in the order of ``ids``."""
         held = [self._rows[i] for i in ids if i not in self._entries and i in self._rows]
         if held:
-            for e in entries_from_table(self._table.take(held)):
+            # Row slices, not ``take``: building its index array makes pyarrow import pandas (~0.5 s cold).
+            for e in entries_from_table(pa.concat_tables([self._table.slice(i, 1) for i in held])):
                 self._entries[e.triplet_id] = e
         missing = [i for i in ids if i not in self._entries]
         if missing:
