@@ -10,12 +10,13 @@ The bank is the small synthetic one of the tests (``pipeline.testing.runtime_dat
 source crops of the synthetic world), so what is retrieved is not what a real bank would give.
 
 Each implementation runs in a fresh worker process pinned to one core with one BLAS/OpenMP thread, every
-input once single-variant and once with TTA, after one warm-up transfer. ``--reference`` (default: the
+input single-variant and with TTA, after one warm-up transfer; each transfer's time is the fastest of
+``--repeats`` runs. ``--reference`` (default: the
 commit before the transfer speed-ups) is vendored into a temporary folder with ``git archive`` and imported
 from there, so the ratio of the two holds on a noisy machine. Also reported: how many transferred points
 (and TTA winners) the two implementations share exactly.
 
-    .venv/bin/python benchmarks/transfer_latency.py [--observations 40] [--reference 7c72b35]
+    .venv/bin/python benchmarks/transfer_latency.py [--observations 40] [--reference 7c72b35] [--repeats 3]
         [--work results/transfer_latency]
 """
 
@@ -75,8 +76,9 @@ def record_transfers(observations: Path, bank_root: Path, path: Path) -> int:
     return len(calls)
 
 
-def worker(calls_file: Path) -> None:
-    """One process: a warm-up, then every recorded transfer single-variant and with TTA; JSON to stdout."""
+def worker(calls_file: Path, repeats: int) -> None:
+    """One process: a warm-up, then every recorded transfer single-variant and with TTA, each ``repeats``
+    times keeping the fastest (the machine's noise only ever adds time); JSON to stdout."""
     from pipeline.features import load_matcher
     from pipeline.transfer import transfer_points
 
@@ -87,9 +89,12 @@ def worker(calls_file: Path) -> None:
         rows = []
         for i, call in enumerate([calls[0], *calls]):
             options = {k: call[k] for k in ("restrict_to_mask", "allowed")}
-            t = time.perf_counter()
-            r = transfer_points(call["source"], call["points"], call["target"], matcher, tta=tta, **options)
-            rows.append({"s": time.perf_counter() - t, "points": r.points.tolist(), "variant": r.variant,
+            best = np.inf
+            for _ in range(repeats):
+                t = time.perf_counter()
+                r = transfer_points(call["source"], call["points"], call["target"], matcher, tta=tta, **options)
+                best = min(best, time.perf_counter() - t)
+            rows.append({"s": best, "points": r.points.tolist(), "variant": r.variant,
                          "confidence": r.confidence.tolist()})
             if i == 0:
                 rows.pop()  # the warm-up
@@ -97,12 +102,12 @@ def worker(calls_file: Path) -> None:
     json.dump(out, sys.stdout)
 
 
-def run_worker(impl_root: Path | None, calls_file: Path) -> dict:
+def run_worker(impl_root: Path | None, calls_file: Path, repeats: int) -> dict:
     env = dict(os.environ, **{v: "1" for v in THREAD_VARS})
     env["PYTHONPATH"] = str(impl_root or ROOT)
     core = sorted(os.sched_getaffinity(0))[:1]
-    out = subprocess.run([sys.executable, __file__, "--worker", str(calls_file)], env=env, capture_output=True,
-                         text=True, preexec_fn=lambda: os.sched_setaffinity(0, core))
+    out = subprocess.run([sys.executable, __file__, "--worker", str(calls_file), "--repeats", str(repeats)],
+                         env=env, capture_output=True, text=True, preexec_fn=lambda: os.sched_setaffinity(0, core))
     if out.returncode:
         raise SystemExit(f"worker {impl_root or 'new'} failed:\n{out.stderr}")
     return json.loads(out.stdout)
@@ -138,10 +143,11 @@ def main() -> None:
     parser.add_argument("--observations", type=int, default=40, help="Episodes to prepare (some have no transfer).")
     parser.add_argument("--reference", default=REFERENCE, help="Commit of the reference implementation.")
     parser.add_argument("--work", type=Path, default=ROOT / "results" / "transfer_latency")
+    parser.add_argument("--repeats", type=int, default=3, help="Runs of each transfer; the fastest counts.")
     parser.add_argument("--worker", type=Path, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.worker:
-        worker(args.worker)
+        worker(args.worker, args.repeats)
         return
 
     args.work.mkdir(parents=True, exist_ok=True)
@@ -154,12 +160,12 @@ def main() -> None:
             record_transfers(obs_file, Path(tmp) / "bank", calls_file)
     n = len(pickle.loads(calls_file.read_bytes()))
     with tempfile.TemporaryDirectory() as tmp:
-        results = {"reference": run_worker(vendor(args.reference, Path(tmp) / "reference"), calls_file),
-                   "new": run_worker(None, calls_file)}
+        results = {"reference": run_worker(vendor(args.reference, Path(tmp) / "reference"), calls_file, args.repeats),
+                   "new": run_worker(None, calls_file, args.repeats)}
     commit = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True,
                             text=True).stdout.strip()
     print(f"transfer latency at {commit} (reference {args.reference}), offline backend, {n} transfers recorded "
-          f"from {args.observations} cluttered 640x480 episodes, one core")
+          f"from {args.observations} cluttered 640x480 episodes, one core, fastest of {args.repeats} runs each")
     print(report(results))
 
 
