@@ -10,7 +10,8 @@ rounding.
 
 Options: restriction of the argmax to the target object mask (given, or the one the backend estimated), and
 Robo-ABC's test-time augmentation over 8 rotations/flips of the source image, keeping the variant with the
-highest mean confidence.
+highest mean confidence (the variants' pairs are asked for at once, :func:`pipeline.features.base.dense_pairs`,
+so a backend can share the target's work between them).
 """
 
 from __future__ import annotations
