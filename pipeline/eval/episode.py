@@ -236,10 +236,8 @@ def execute(prep: PreparedEpisode, grasp, min_lift: float = 0.10) -> dict:
     from pipeline.robot import sr3
     from pipeline.robot.execute import ExecuteConfig, execute_grasp
 
-    if prep.executed is not None:
-        prep.executed.close()
-        prep.executed = None
-    scene = prep.executed = rebuild_scene(prep.scene)
+    previous, prep.executed = prep.executed, None
+    scene = prep.executed = rebuild_scene(prep.scene, reuse=previous)
     scene.robot.reset(sr3.HOME_Q, scene.robot.geometry.max_width)
     target = scene.target
     result = execute_grasp(scene.robot, scene.robot.gripper, grasp, prep.observation.T_base_cam,

@@ -285,19 +285,29 @@ def build_scene(task: Task, kind: str, rng: np.random.Generator, config: SceneCo
         raise
 
 
-def rebuild_scene(scene: Scene) -> Scene:
-    """``scene`` built again in a new PyBullet client: the same table and robot, the same object models
-    dropped at the same table poses and settled the same way. For executing several grasps from one scene:
-    each in a world of its own, since ``restoreState`` in a world a grasp already ran in keeps some of that
-    run's solver state. (The layouts :func:`build_scene` drew and rejected before are not redone: removed
+def rebuild_scene(scene: Scene, reuse: Scene | None = None) -> Scene:
+    """``scene`` built again in a world of its own: the same table and robot, the same object models dropped
+    at the same table poses and settled the same way. For executing several grasps from one scene: each in
+    a world of its own, since ``restoreState`` in a world a grasp already ran in keeps some of that run's
+    solver state. (The layouts :func:`build_scene` drew and rejected before are not redone: removed
     bodies leave nothing behind that the settling depends on, which the check below confirms every time.)
+
+    Args:
+        scene: the scene to copy (left as it is).
+        reuse: a finished world (an earlier rebuild) whose PyBullet client to empty (``resetSimulation``)
+            and build in, instead of connecting a new one (which costs as much as the settling);
+            ``reuse`` is then spent. None: a new client.
 
     Raises ``RuntimeError`` when the rebuilt objects do not stand exactly where ``scene``'s do (a
     nondeterministic build, or ``scene``'s objects moved since it was built).
     """
     import pybullet as p
 
-    client = p.connect(p.DIRECT)
+    if reuse is not None and p.isConnected(reuse.client):
+        client = reuse.client
+        p.resetSimulation(physicsClientId=client)
+    else:
+        client = p.connect(p.DIRECT)
     try:
         table, robot = _world(client, scene.config or SceneConfig())
         objects = _drop(client, [obj.model for obj in scene.objects], scene.layout)

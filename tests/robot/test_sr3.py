@@ -105,3 +105,27 @@ def test_the_quick_reach_screen_finds_fk_poses_and_rejects_far_ones():
     ok = sr3.reachable(np.concatenate([T, far]))
     assert ok[:40].sum() >= 24  # random configurations anywhere; the seeds are tuned for poses over the table
     assert not ok[40:].any()
+
+
+def test_a_straight_line_is_traced_by_waypoints_on_it_or_refused():
+    from pipeline.robot.protocols import UnreachableError
+
+    q0 = sr3.HOME_Q
+    T0 = sr3.forward_kinematics(q0) @ sr3.T_FLANGE_TCP
+    T1 = T0.copy()
+    T1[:3, 3] += [0.03, -0.05, -0.12]
+    path = sr3.line_waypoints(q0, T1)
+    tcp = sr3.forward_kinematics(path) @ sr3.T_FLANGE_TCP  # (K, 4, 4)
+    assert np.array_equal(path[0], q0) and np.all(sr3.within_limits(path))
+    assert np.linalg.norm(tcp[-1, :3, 3] - T1[:3, 3]) < 1e-4
+    # Every waypoint on the segment, the tool's orientation kept, at most LINE_STEP apart.
+    d = T1[:3, 3] - T0[:3, 3]
+    off = tcp[:, :3, 3] - T0[:3, 3]
+    s = off @ d / (d @ d)
+    assert np.all(np.linalg.norm(off - s[:, None] * d, axis=1) < 1e-4) and np.all(np.diff(s) > 0)
+    assert np.all(np.linalg.norm(np.diff(tcp[:, :3, 3], axis=0), axis=1) < sr3.LINE_STEP + 1e-4)
+    assert np.allclose(tcp[:, :3, :3], T0[:3, :3], atol=1e-3)
+    far = T0.copy()
+    far[:3, 3] = [1.2, 0.0, 0.3]
+    with pytest.raises(UnreachableError, match="leaves the SR3's reach"):
+        sr3.line_waypoints(q0, far)
