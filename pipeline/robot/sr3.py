@@ -218,7 +218,12 @@ def _solve_batch(
         # A handful of converged restarts is enough to pick the one nearest the seed.
         if ok.sum() >= min(enough, len(q)):
             break
-        q = _dls_iterate(q, _chain_jacobian(R, p), err)
+        q_next = _dls_iterate(q, _chain_jacobian(R, p), err)
+        # Every joint pinned at a limit the step pushes against (or a zero step): the iterate is a fixed
+        # point, and the remaining iterations would only repeat it.
+        if np.array_equal(q_next, q):
+            break
+        q = q_next
         R, p = _chain(q)
         err = _pose_error(T_target, R[:, 5], p[:, 5])
         ok = _within_tolerance(err, pos_tol, rot_tol)
