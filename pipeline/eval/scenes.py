@@ -210,7 +210,7 @@ def _upright(obj, max_tilt_deg: float = 25.0) -> bool:
 
 
 def _world(client: int, config: SceneConfig) -> tuple[int, object | None]:
-    """Gravity, the table and (with ``config.with_robot``) the SR3 in a new client: ``(table, robot)``."""
+    """Gravity, the table and (with ``config.with_robot``) the SR3 in an empty client: ``(table, robot)``."""
     import pybullet as p
 
     p.setGravity(0, 0, -9.81, physicsClientId=client)

@@ -58,6 +58,9 @@ def test_rebuild_scene_gives_a_new_client_with_the_same_world_or_refuses():
         try:
             assert b.client != a.client and np.array_equal(poses(a), poses(b))
             assert [o.model for o in b.objects] == [o.model for o in a.objects] and b.tries == a.tries
+            b.objects[0].set_pose(np.eye(4))  # a world an execution has used up
+            c = rebuild_scene(a, reuse=b)
+            assert c.client == b.client and np.array_equal(poses(a), poses(c))
         finally:
             b.close()
         moved = a.objects[1].pose()
