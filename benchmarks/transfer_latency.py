@@ -9,15 +9,16 @@ with its estimated mask and depth, and ``allowed`` = the object's pixels within 
 The bank is the small synthetic one of the tests (``pipeline.testing.runtime_data.build_bank``: 128 px
 source crops of the synthetic world), so what is retrieved is not what a real bank would give.
 
-Each implementation runs in a fresh worker process pinned to one core with one BLAS/OpenMP thread, every
-input single-variant and with TTA, after one warm-up transfer; each transfer's time is the fastest of
-``--repeats`` runs. ``--reference`` (default: the
-commit before the transfer speed-ups) is vendored into a temporary folder with ``git archive`` and imported
-from there, so the ratio of the two holds on a noisy machine. Also reported: how many transferred points
-(and TTA winners) the two implementations share exactly.
+Each implementation runs in fresh worker processes pinned to one core with one BLAS/OpenMP thread, every
+input single-variant and with TTA, after one warm-up transfer, ``--repeats`` times per worker; ``--rounds``
+workers per implementation alternate with the other's, and each transfer's time is its fastest run (the
+machine's noise only ever adds time). ``--reference`` (default: the commit before the transfer speed-ups)
+is vendored into a temporary folder with ``git archive`` and imported from there, so the ratio of the two
+holds on a noisy machine. Also reported: how many transferred points (and TTA winners) the two
+implementations share exactly.
 
-    .venv/bin/python benchmarks/transfer_latency.py [--observations 40] [--reference 7c72b35] [--repeats 3]
-        [--work results/transfer_latency]
+    .venv/bin/python benchmarks/transfer_latency.py [--observations 40] [--reference 7c72b35] [--repeats 2]
+        [--rounds 2] [--work results/transfer_latency]
 """
 
 from __future__ import annotations
@@ -78,7 +79,7 @@ def record_transfers(observations: Path, bank_root: Path, path: Path) -> int:
 
 def worker(calls_file: Path, repeats: int) -> None:
     """One process: a warm-up, then every recorded transfer single-variant and with TTA, each ``repeats``
-    times keeping the fastest (the machine's noise only ever adds time); JSON to stdout."""
+    times keeping the fastest; JSON to stdout."""
     from pipeline.features import load_matcher
     from pipeline.transfer import transfer_points
 
@@ -113,6 +114,15 @@ def run_worker(impl_root: Path | None, calls_file: Path, repeats: int) -> dict:
     return json.loads(out.stdout)
 
 
+def fastest(a: dict | None, b: dict) -> dict:
+    """Worker output ``b`` with each transfer's time the smaller of ``a``'s and ``b``'s."""
+    if a is not None:
+        for mode, rows in b.items():
+            for row, prev in zip(rows, a[mode], strict=True):
+                row["s"] = min(row["s"], prev["s"])
+    return b
+
+
 def report(results: dict[str, dict]) -> str:
     """p50 / p95 per mode and implementation, speed-ups, and how many results the two share exactly."""
     lines = [f"{'ms per transfer':<22}{'reference p50 / p95':>22}{'new p50 / p95':>18}{'speed-up p50':>14}"]
@@ -143,7 +153,8 @@ def main() -> None:
     parser.add_argument("--observations", type=int, default=40, help="Episodes to prepare (some have no transfer).")
     parser.add_argument("--reference", default=REFERENCE, help="Commit of the reference implementation.")
     parser.add_argument("--work", type=Path, default=ROOT / "results" / "transfer_latency")
-    parser.add_argument("--repeats", type=int, default=3, help="Runs of each transfer; the fastest counts.")
+    parser.add_argument("--repeats", type=int, default=2, help="Runs of each transfer per worker.")
+    parser.add_argument("--rounds", type=int, default=2, help="Workers per implementation, alternating.")
     parser.add_argument("--worker", type=Path, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.worker:
@@ -160,12 +171,17 @@ def main() -> None:
             record_transfers(obs_file, Path(tmp) / "bank", calls_file)
     n = len(pickle.loads(calls_file.read_bytes()))
     with tempfile.TemporaryDirectory() as tmp:
-        results = {"reference": run_worker(vendor(args.reference, Path(tmp) / "reference"), calls_file, args.repeats),
-                   "new": run_worker(None, calls_file, args.repeats)}
+        roots = {"reference": vendor(args.reference, Path(tmp) / "reference"), "new": None}
+        results = {}
+        # Rounds alternate the two, so a stretch of load on the machine falls on both.
+        for _ in range(args.rounds):
+            for impl, root in roots.items():
+                results[impl] = fastest(results.get(impl), run_worker(root, calls_file, args.repeats))
     commit = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True,
                             text=True).stdout.strip()
     print(f"transfer latency at {commit} (reference {args.reference}), offline backend, {n} transfers recorded "
-          f"from {args.observations} cluttered 640x480 episodes, one core, fastest of {args.repeats} runs each")
+          f"from {args.observations} cluttered 640x480 episodes, one core, "
+          f"fastest of {args.rounds} × {args.repeats} runs each")
     print(report(results))
 
 
