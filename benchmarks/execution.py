@@ -8,8 +8,9 @@ of the same generator drawn at random, so that refusals, collisions, misses and 
 only successes. They are made once by this process (saved to ``--grasps-file``, reused when present) and
 handed to the workers as plain arrays, so both implementations execute exactly the same grasps.
 
-Each implementation runs in a fresh worker process on one core: it prepares each episode (not timed),
-executes its grasps, and reports per execution the CPU seconds, the outcome and the scoring facts. The
+Each implementation runs in fresh worker processes on one core, taking turns over ``--chunks`` slices of
+the episodes: a worker prepares each episode (not timed), executes its grasps, and reports per execution
+the CPU seconds, the outcome and the scoring facts. The
 reference is the evaluation at ``--reference`` (default: main before the execution speed-ups), vendored into
 a temporary folder with ``git archive`` and imported from there, so the two are timed in the same run on
 the same noisy machine. ``--repeat 2`` executes every grasp twice in a row in the new implementation (a
@@ -17,7 +18,7 @@ grasp executed again in the same process must give the same facts), and a second
 process checks the same across processes.
 
     .venv/bin/python benchmarks/execution.py [--episodes 25] [--extra 2] [--reference 7c72b35]
-        [--grasps-file /tmp/execution-grasps.pkl] [--repeat 2] [--json out.json]
+        [--grasps-file /tmp/execution-grasps.pkl] [--repeat 2] [--chunks 4] [--json out.json]
 """
 
 from __future__ import annotations
@@ -80,10 +81,23 @@ def _fields(g) -> dict:
 
 def worker(args: argparse.Namespace) -> None:
     """Prepare each episode, execute its grasps (``--repeat`` times each); JSON rows to stdout."""
+    import pybullet
+
     from pipeline.eval.episode import execute, prepare_episode
     from pipeline.eval.tasks import load_tasks
     from pipeline.grasp import Grasp
 
+    # The physics' share: every step counted and its CPU time summed (a microsecond a step, in both).
+    stepping = {"cpu": 0.0, "steps": 0}
+    step = pybullet.stepSimulation
+
+    def counted_step(*a, **kw):
+        t = time.thread_time()
+        step(*a, **kw)
+        stepping["cpu"] += time.thread_time() - t
+        stepping["steps"] += 1
+
+    pybullet.stepSimulation = counted_step
     tasks = load_tasks()
     rows = []
     for task, seed, grasps in pickle.loads(Path(args.grasps_file).read_bytes()):
@@ -92,10 +106,12 @@ def worker(args: argparse.Namespace) -> None:
             for k, fields in enumerate(grasps):
                 grasp = Grasp(**fields)
                 for rep in range(args.repeat):
+                    stepping.update(cpu=0.0, steps=0)
                     c, w = time.process_time(), time.perf_counter()
                     facts = execute(prep, grasp)
                     rows.append({"grasp": f"{task}/{SCENE}/{seed}#{k}", "rep": rep, "cpu": time.process_time() - c,
-                                 "wall": time.perf_counter() - w, **{f: facts[f] for f in FACTS},
+                                 "wall": time.perf_counter() - w, "step_cpu": stepping["cpu"],
+                                 "steps": stepping["steps"], **{f: facts[f] for f in FACTS},
                                  "message": facts["message"]})
         finally:
             prep.close()
@@ -117,6 +133,7 @@ def run_worker(impl_root: Path | None, grasps_file: Path, repeat: int) -> list[d
 
 def vendor(commit: str, dest: Path) -> Path:
     """The packages at ``commit`` extracted under ``dest`` (an import root)."""
+    dest.mkdir(parents=True)
     archive = subprocess.run(["git", "-C", str(ROOT), "archive", commit, "pipeline", "membank", "datasets"],
                              check=True, capture_output=True).stdout
     subprocess.run(["tar", "-x", "-C", str(dest)], input=archive, check=True)
@@ -134,8 +151,11 @@ def _summary(name: str, rows: list[dict]) -> str:
     counts = {}
     for r in first:
         counts[r["outcome"]] = counts.get(r["outcome"], 0) + 1
-    return (f"{name:<10} {cpu.mean():8.3f} {np.percentile(cpu, 50):8.3f} {np.percentile(cpu, 95):8.3f} "
-            f"{100 * sr:6.1f}%  {dict(sorted(counts.items()))}")
+    step_cpu = np.array([r["step_cpu"] for r in first])
+    steps = np.array([r["steps"] for r in first])
+    return (f"{name:<12} {cpu.mean():8.3f} {np.percentile(cpu, 50):8.3f} {np.percentile(cpu, 95):8.3f} "
+            f"{step_cpu.mean():9.3f} {steps.mean():7.0f} {cpu.mean() - step_cpu.mean():8.3f} {100 * sr:6.1f}%  "
+            f"{dict(sorted(counts.items()))}")
 
 
 def main() -> None:
@@ -145,6 +165,7 @@ def main() -> None:
     ap.add_argument("--reference", default=REFERENCE)
     ap.add_argument("--grasps-file", type=Path, default=Path(tempfile.gettempdir()) / "execution-grasps.pkl")
     ap.add_argument("--repeat", type=int, default=2)
+    ap.add_argument("--chunks", type=int, default=4, help="turns the implementations take")
     ap.add_argument("--json", type=Path)
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -152,13 +173,21 @@ def main() -> None:
         return worker(args)
     if not args.grasps_file.exists():
         make_grasps(args.episodes, args.extra, args.grasps_file)
-    n = sum(len(g) for _, _, g in pickle.loads(args.grasps_file.read_bytes()))
-    print(f"{n} grasps from {args.grasps_file}")
+    episodes = pickle.loads(args.grasps_file.read_bytes())
+    print(f"{sum(len(g) for _, _, g in episodes)} grasps of {len(episodes)} episodes from {args.grasps_file}")
+    ref, new, again = [], [], []
     with tempfile.TemporaryDirectory() as tmp:
-        ref = run_worker(vendor(args.reference, Path(tmp)), args.grasps_file, 1)
-    new = run_worker(None, args.grasps_file, args.repeat)
-    again = run_worker(None, args.grasps_file, 1)
-    print(f"{'impl':<10} {'cpu mean':>8} {'p50':>8} {'p95':>8} {'SR':>7}  outcomes (first execution of each grasp)")
+        ref_root = vendor(args.reference, Path(tmp) / "ref")
+        # The implementations take turns chunk by chunk, so a change in the machine's load during the run
+        # falls on both alike.
+        for i in range(args.chunks):
+            chunk = Path(tmp) / f"chunk{i}.pkl"
+            chunk.write_bytes(pickle.dumps(episodes[i :: args.chunks]))
+            ref += run_worker(ref_root, chunk, 1)
+            new += run_worker(None, chunk, args.repeat)
+            again += run_worker(None, chunk, 1)
+    print("CPU seconds per execution (first execution of each grasp); 'physics' = inside stepSimulation")
+    print(f"{'impl':<12} {'mean':>8} {'p50':>8} {'p95':>8} {'physics':>9} {'steps':>7} {'rest':>8} {'SR':>7}  outcomes")
     print(_summary(f"ref {args.reference}", ref))
     print(_summary("new", new))
     a, b = _facts(ref), _facts(new)
