@@ -52,11 +52,14 @@ class CandidateConfig:
     table_distance: float = 0.008
     table_min_fraction: float = 0.15
     normal_radius: float = 0.024
-    num_seeds: int = 64
+    # The sampling budget, chosen on the evaluation's dev episodes (docs/benchmarks.md): 32 seeds × 6
+    # in-plane angles lifted as often as 64 × 8 at 0.4 of the cost; 24 seeds, 4 azimuths, 6 angles and 2
+    # depths lifted less often.
+    num_seeds: int = 32
     approach_tilts: tuple[float, ...] = (0.0, 30.0, 60.0)
     approach_azimuths: int = 6
     use_normal_approach: bool = True
-    num_angles: int = 8
+    num_angles: int = 6
     depths: tuple[float, ...] = (0.01, 0.02, 0.035)
     margin: float = 0.012
     # How far back along the approach the hand's path must be free (the pre-grasp distance of execution).
@@ -240,8 +243,8 @@ def _perpendicular(a: np.ndarray) -> np.ndarray:
     return p / np.linalg.norm(p, axis=1, keepdims=True)
 
 
-def _approach_directions(up: np.ndarray, normal: np.ndarray, cfg: CandidateConfig) -> np.ndarray:
-    """``(K, 3)`` unit approach vectors: −up, cones of ``approach_tilts`` around it, and −normal."""
+def _approach_directions(up: np.ndarray, cfg: CandidateConfig) -> np.ndarray:
+    """``(K, 3)`` unit approach vectors every seed shares: −up and cones of ``approach_tilts`` around it."""
     down = -up
     ref = _perpendicular(down[None])[0]
     other = np.cross(down, ref)
@@ -254,9 +257,12 @@ def _approach_directions(up: np.ndarray, normal: np.ndarray, cfg: CandidateConfi
         for k in range(cfg.approach_azimuths):
             phi = 2 * np.pi * k / cfg.approach_azimuths
             dirs.append(np.cos(t) * down + np.sin(t) * (np.cos(phi) * ref + np.sin(phi) * other))
-    if cfg.use_normal_approach and float(-normal @ down) > np.cos(np.radians(max(cfg.approach_tilts) + 1e-6)):
-        dirs.append(-normal)
     return np.asarray(dirs)
+
+
+def _normal_approach(up: np.ndarray, normal: np.ndarray, cfg: CandidateConfig) -> bool:
+    """Whether a seed with ``normal`` (3,) is also approached against it (within the tilted cones' reach)."""
+    return cfg.use_normal_approach and float(normal @ up) > np.cos(np.radians(max(cfg.approach_tilts) + 1e-6))
 
 
 def _frames(approaches: np.ndarray, num_angles: int) -> np.ndarray:
@@ -341,9 +347,11 @@ def _frame_pairs(
 
 def _evaluate_seed(
     points: np.ndarray, normals: np.ndarray, tree, far_points: np.ndarray, far_tree, seed: np.ndarray,
-    up: np.ndarray, plane_offset: float | None, cfg: CandidateConfig, approaches: np.ndarray, cos_friction: float,
+    up: np.ndarray, plane_offset: float | None, cfg: CandidateConfig, approaches: np.ndarray, rotations: np.ndarray,
+    cos_friction: float,
 ) -> _SeedGrasps | None:
-    """Every (approach × in-plane angle × depth) grasp at ``seed`` (3,) that passes the checks, with its score.
+    """Every (approach × in-plane angle × depth) grasp at ``seed`` (3,) that passes the checks, with its score;
+    ``approaches`` (K, 3) and their ``rotations`` (K, A, 3, 3) (:func:`_frames`).
 
     ``points``/``normals`` (N, 3) are the obstacles (the scene minus the table; ``tree`` indexes them),
     ``far_points`` (M, 3) the same at a coarser voxel size (``far_tree``) for the hand's path behind the jaws.
@@ -367,7 +375,6 @@ def _evaluate_seed(
     nb = int(np.ceil(2 * half / _BIN))
     gap_bins = int(np.ceil((ft + 2 * cfg.margin) / _BIN))
     centre_bin = int(half // _BIN)
-    rotations = _frames(approaches, cfg.num_angles).reshape(len(approaches), -1, 3, 3)
     K, A = rotations.shape[:2]
     z_max = max(fh, g.palm_depth / 2)
 
@@ -420,9 +427,9 @@ def _evaluate_seed(
         # Lowest finger and palm corners above the table plane (heights along ``up``); first, as it needs no
         # points and spares the collision tests below the frames it rules out.
         h0 = float(up @ seed) + plane_offset
-        ua = np.array([float(up @ a) for a in approaches])[:, None, None]  # (K, 1, 1)
-        uy = np.stack([(R[:, :, 1] @ up)[:, None] for R in rotations])  # (K, A, 1)
-        uz = np.stack([(R[:, :, 2] @ up)[:, None] for R in rotations])
+        ua = (approaches @ up)[:, None, None]  # (K, 1, 1)
+        uy = (rotations[..., 1] @ up)[..., None]  # (K, A, 1)
+        uz = (rotations[..., 2] @ up)[..., None]
         d3 = depths[None]  # (1, 1, D)
         ck, wk = c.reshape(K, A, D), w.reshape(K, A, D)
         finger_y = np.minimum((ck - wk / 2 - ft) * uy, (ck + wk / 2 + ft) * uy)
@@ -482,7 +489,7 @@ def _evaluate_seed(
         "antipodal": antipodal,
         "support": np.minimum(count[chosen] / 60.0, 1.0),
         "coverage": np.clip((d_chosen - x_min) / g.finger_length, 0.0, 1.0),
-        "vertical": np.array([max(float(a @ -up), 0.0) for a in approaches])[ki],
+        "vertical": np.maximum(approaches @ -up, 0.0)[ki],
         "width": 1.0 - width / g.max_width,
     }
     score = sum(cfg.weights.get(k, 0.0) * v for k, v in terms.items())
@@ -586,10 +593,15 @@ def candidates_from_cloud(
     far_tree = cKDTree(far_points)
     cos_friction = np.cos(np.radians(cfg.friction_deg))
     found = []
+    shared = _approach_directions(cloud.up, cfg)
+    shared_frames = _frames(shared, cfg.num_angles).reshape(len(shared), cfg.num_angles, 3, 3)
     for s in seeds:
-        approaches = _approach_directions(cloud.up, cloud.normals[s], cfg)
+        approaches, rotations = shared, shared_frames
+        if _normal_approach(cloud.up, cloud.normals[s], cfg):
+            approaches = np.concatenate([shared, -cloud.normals[s][None]])
+            rotations = np.concatenate([shared_frames, _frames(approaches[-1:], cfg.num_angles)[None]])
         seed_grasps = _evaluate_seed(points, normals, tree, far_points, far_tree, cloud.points[s], cloud.up,
-                                     cloud.plane_offset, cfg, approaches, cos_friction)
+                                     cloud.plane_offset, cfg, approaches, rotations, cos_friction)
         if seed_grasps is not None:
             found.append(seed_grasps)
     if not found:
