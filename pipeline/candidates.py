@@ -316,31 +316,33 @@ def _frame_pairs(
     :func:`_frames`; ``ref``, ``other`` (K, 3) per approach), so a pair's coordinates under every angle come
     from two dot products. Returns ``(x, y, z, frame, good)`` (m,) each; ``good``: the normal lies within
     the friction cone of the closing axis (None without normals)."""
-    along = approaches @ P.T  # (K, n)
+    K = len(approaches)
+    # One product gives every neighbour's coordinates along each approach and its angle-0 y and z axes.
+    proj = (P @ np.concatenate([approaches, ref, other]).T).T  # (3K, n)
+    along, on_ref, on_other = proj[:K], proj[K : 2 * K], proj[2 * K :]
     radial2 = np.einsum("ij,ij->i", P, P)[None] - along**2
     inside = (along >= x_range[0]) & (along <= x_range[1]) & (radial2 <= across**2)
     if alive is not None:
-        inside &= alive.reshape(len(approaches), A).any(axis=1)[:, None]
+        inside &= alive.reshape(K, A).any(axis=1)[:, None]
     ki, pi = np.nonzero(inside)
-    Pk = P[pi]
-    p_ref, p_other = np.einsum("ij,ij->i", Pk, ref[ki]), np.einsum("ij,ij->i", Pk, other[ki])
+    x_pair, p_ref, p_other = along[ki, pi], on_ref[ki, pi], on_other[ki, pi]
     theta = np.pi * np.arange(A) / A
     cos, sin = np.cos(theta), np.sin(theta)
     z_all = p_other[:, None] * cos - p_ref[:, None] * sin  # (m, A)
     if isinstance(z_max, tuple):
         z_back, x_front, z_front = z_max
-        keep = np.abs(z_all) <= np.where(along[ki, pi] > x_front, z_front, z_back)[:, None]
+        keep = np.abs(z_all) <= np.where(x_pair > x_front, z_front, z_back)[:, None]
     else:
         keep = np.abs(z_all) <= z_max
     if alive is not None:
-        keep &= alive.reshape(len(approaches), A)[ki]
+        keep &= alive.reshape(K, A)[ki]
     e, angle = np.nonzero(keep)
     frame = ki[e] * A + angle
-    x, y, z = along[ki[e], pi[e]], p_ref[e] * cos[angle] + p_other[e] * sin[angle], z_all[e, angle]
+    x, y, z = x_pair[e], p_ref[e] * cos[angle] + p_other[e] * sin[angle], z_all[e, angle]
     good = None
     if N is not None:
-        Nk = N[pi]
-        n_ref, n_other = np.einsum("ij,ij->i", Nk, ref[ki]), np.einsum("ij,ij->i", Nk, other[ki])
+        n_proj = (N @ np.concatenate([ref, other]).T).T  # (2K, n)
+        n_ref, n_other = n_proj[:K][ki, pi], n_proj[K:][ki, pi]
         good = cos_friction < np.abs(n_ref[e] * cos[angle] + n_other[e] * sin[angle])
     return x, y, z, frame, good
 
@@ -383,7 +385,7 @@ def _evaluate_seed(
     # for frames still alive after the jaw tests.
     near_back = g.finger_length - d_lo
     ref, other = rotations[:, 0, :, 1], rotations[:, 0, :, 2]  # (K, 3): y and z of angle 0
-    nbr = np.asarray(tree.query_ball_point(seed, float(np.hypot(across, g.finger_length + d_hi))), dtype=int)
+    nbr = np.asarray(tree.query_ball_point(seed, float(np.hypot(across, max(near_back, d_hi)))), dtype=int)
     # Beyond the palm's face at the deepest grasp only the fingers pass: there, only a finger's height.
     heights = (z_max, d_hi - g.finger_length, fh)
     x, y, z, frame_of, good = _frame_pairs(points[nbr] - seed, normals[nbr], approaches, ref, other, A,
@@ -443,7 +445,7 @@ def _evaluate_seed(
     alive = ok.reshape(F, D).any(axis=1)
     if not alive.any():
         return None
-    far_nbr = np.asarray(far_tree.query_ball_point(seed, float(np.hypot(across, back + d_hi))), dtype=int)
+    far_nbr = np.asarray(far_tree.query_ball_point(seed, float(np.hypot(across, back - d_lo))), dtype=int)
     fx, fy, fz, f_frame, _ = _frame_pairs(far_points[far_nbr] - seed, None, approaches, ref, other, A,
                                           (d_lo - back, -near_back), across, z_max, alive=alive)
     x, y, z, frame_of = (np.concatenate(v) for v in ((x, fx), (y, fy), (z, fz), (frame_of, f_frame)))
