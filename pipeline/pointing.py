@@ -30,7 +30,6 @@ from itertools import combinations
 from typing import Literal
 
 import numpy as np
-from scipy import ndimage
 
 from membank.camera import Intrinsics, depth_to_points
 from membank.hand import INDEX_DIP, INDEX_MCP, INDEX_PIP, INDEX_TIP, JOINT_NAMES, WRIST
@@ -277,10 +276,13 @@ def select_object(
     ahead = (t > config.near_margin) & (t < config.max_range)
     angle = np.where(ahead, np.degrees(np.arctan2(perp, np.maximum(t, 1e-9))), np.inf)
     ids = np.arange(1, int(labels.max()) + 1)
-    best = np.asarray(ndimage.minimum(angle, lab, ids), dtype=np.float64)
+    # Per object, its smallest angle and the first pixel (raster order) that has it.
+    order = np.lexsort((np.arange(len(angle)), angle, lab))
+    first = np.searchsorted(lab[order], ids)
+    at = order[np.minimum(first, len(order) - 1)]
+    best = np.where((first < len(order)) & (lab[at] == ids), angle[at], np.inf)
     if not np.isfinite(best).any() or best.min() > config.cone_deg:
         return None
-    at = np.asarray(ndimage.minimum_position(angle, lab, ids), dtype=int).reshape(-1)
     tied = [k for k in range(len(ids)) if best[k] <= min(best.min() + config.cone_tie_deg, config.cone_deg)]
     k = min(tied, key=lambda i: t[at[i]])
     return points[at[k]].astype(np.float64), float(t[at[k]]), labels == ids[k]
