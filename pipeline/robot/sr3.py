@@ -255,12 +255,16 @@ def reachable(T_base_tcp: np.ndarray, T_flange_tcp: np.ndarray = T_FLANGE_TCP, i
     err = _pose_error(targets, R[:, 5], p[:, 5])
     ok = _within_tolerance(err, 2e-4, 2e-3)
     for _ in range(iterations):
-        if ok.reshape(2, n).any(axis=0).all():
+        # Only the poses no seed has solved yet iterate: the out-of-reach few would otherwise keep the
+        # whole batch iterating to the last step.
+        solved = (ok & within_limits(q)).reshape(2, n).any(axis=0)
+        rows = np.flatnonzero(~np.tile(solved, 2))
+        if len(rows) == 0:
             break
-        q = _dls_iterate(q, _chain_jacobian(R, p), err)
-        R, p = _chain(q)
-        err = _pose_error(targets, R[:, 5], p[:, 5])
-        ok = _within_tolerance(err, 2e-4, 2e-3)
+        q[rows] = _dls_iterate(q[rows], _chain_jacobian(R[rows], p[rows]), err[rows])
+        R[rows], p[rows] = _chain(q[rows])
+        err[rows] = _pose_error(targets[rows], R[rows, 5], p[rows, 5])
+        ok[rows] = _within_tolerance(err[rows], 2e-4, 2e-3)
     return (ok & within_limits(q)).reshape(2, n).any(axis=0)
 
 
