@@ -47,7 +47,7 @@ def make_grasps(episodes: int, extra: int, path: Path) -> None:
 
     from pipeline.candidates import CandidateConfig, generate_candidates
     from pipeline.eval.episode import prepare_episode
-    from pipeline.eval.methods import ATTENTION_SIGMA, EVAL_CANDIDATES, ORACLE_LAMBDA
+    from pipeline.eval.methods import ATTENTION_SIGMA, ORACLE_LAMBDA
     from pipeline.eval.tasks import load_tasks
     from pipeline.grasp import select_grasp
 
@@ -58,8 +58,8 @@ def make_grasps(episodes: int, extra: int, path: Path) -> None:
         task, seed = names[i % len(names)], i // len(names)
         prep = prepare_episode(tasks[task], SCENE, seed)
         try:
-            # The evaluation's sampler budget, seeded per episode (methods.Runtime.candidates_config).
-            cfg = replace(CandidateConfig(), seed=prep.candidate_seed, **EVAL_CANDIDATES)
+            # The runtime's sampler budget, seeded per episode (methods.Runtime.candidates_config).
+            cfg = replace(CandidateConfig(), seed=prep.candidate_seed)
             cands = generate_candidates(prep.observation, cfg, attention_center=prep.target_cam,
                                         attention_sigma=ATTENTION_SIGMA)
             if not cands:

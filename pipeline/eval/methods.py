@@ -166,8 +166,8 @@ class Runtime:
         bank: path of the affordance memory bank.
         backend: the default feature backend name (None = the runtime's default).
         weights: backend name → local weights path, for model backends.
-        candidate_config: overrides of the grasp candidate sampler (a lighter budget than the runtime's
-            default keeps an evaluation affordable on a laptop; see :data:`EVAL_CANDIDATES`).
+        candidate_config: overrides of the grasp candidate sampler's :class:`~pipeline.candidates.CandidateConfig`
+            (default none: what is evaluated is what the runtime runs).
         embedder: the image-ranking backend of every row (the paper ranks with CLIP whatever transfers);
             None = each row's own (:attr:`pipeline.decide.DecideConfig.embedder_name`).
         where: SQL predicate on the bank's ``bank`` view: the methods retrieve from those triplets only (a
@@ -182,7 +182,7 @@ class Runtime:
         self.bank = Bank.open(bank)
         self.backend = backend
         self.weights = dict(weights or {})
-        self.candidate_config = dict(EVAL_CANDIDATES if candidate_config is None else candidate_config)
+        self.candidate_config = dict(candidate_config or {})
         self.min_lift = min_lift
         self.where = where
         self.embedder = embedder
@@ -358,10 +358,6 @@ RANDOM_POINT_MIN_HEIGHT = 0.005
 ATTENTION_SIGMA = 0.03
 ORACLE_LAMBDA = 1.0
 
-# The grasp sampler budget of the evaluation, lighter than the runtime's default: the default costs about
-# twice as much per decision (docs/benchmarks.md), which the ten-method suite cannot yet afford; as the
-# generator's default it loses 2 of 20 clutter scenes (18/20 top-1 lifts against 20/20).
-EVAL_CANDIDATES = {"num_seeds": 24, "approach_azimuths": 4, "num_angles": 6, "depths": (0.015, 0.03)}
 
 
 def run_methods(prep: PreparedEpisode, methods, runtime: Runtime, rrd: str | Path | None = None) -> list[EpisodeRecord]:
