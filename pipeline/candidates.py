@@ -207,8 +207,8 @@ def fit_plane_ransac(points: np.ndarray, distance: float, iterations: int, seed:
     of ``iterations`` planes through three random points (seeded), refitted by least squares to its inliers.
 
     Our own, not open3d's ``segment_plane``: that one gives other planes for the same seed with another
-    OpenMP thread count or in a process forked after open3d ran, which made evaluation episodes depend on
-    the worker count. Returns ``(n, d, number of inliers)``."""
+    OpenMP thread count or in a forked process, which would make evaluation episodes depend on the worker
+    count. Returns ``(n, d, number of inliers)``."""
     rng = np.random.default_rng(seed)
     a, b, c = (points[i] for i in rng.integers(0, len(points), size=(3, iterations)))
     normals = np.cross(b - a, c - a)

@@ -207,7 +207,7 @@ def _fit_in_child(pts):
 
 
 def test_table_plane_fit_is_the_same_in_a_forked_worker():
-    # open3d's segment_plane gave another plane in a process forked after it ran; evaluation workers fork
+    # open3d's segment_plane gives another plane in a process forked after it ran; evaluation workers fork
     import multiprocessing as mp
 
     from pipeline.candidates import fit_plane_ransac
