@@ -237,7 +237,8 @@ def execute(prep: PreparedEpisode, grasp, min_lift: float = 0.10) -> dict:
     from pipeline.robot.execute import ExecuteConfig, execute_grasp
 
     previous, prep.executed = prep.executed, None
-    scene = prep.executed = rebuild_scene(prep.scene, reuse=previous)
+    rng = episode_rng(prep.task.name, prep.scene_kind, prep.seed)  # the build's, for a replay
+    scene = prep.executed = rebuild_scene(prep.scene, reuse=previous, rng=rng)
     scene.robot.reset(sr3.HOME_Q, scene.robot.geometry.max_width)
     target = scene.target
     result = execute_grasp(scene.robot, scene.robot.gripper, grasp, prep.observation.T_base_cam,

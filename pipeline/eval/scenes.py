@@ -233,7 +233,8 @@ def _drop(client: int, models: list, layout: list[tuple[float, float, float]]) -
     return objects
 
 
-def build_scene(task: Task, kind: str, rng: np.random.Generator, config: SceneConfig | None = None) -> Scene:
+def build_scene(task: Task, kind: str, rng: np.random.Generator, config: SceneConfig | None = None,
+                accept_try: int | None = None) -> Scene:
     """A seeded scene for ``task``: objects sampled, placed, settled, all upright, the intended part in view.
 
     Args:
@@ -241,6 +242,8 @@ def build_scene(task: Task, kind: str, rng: np.random.Generator, config: SceneCo
         kind: 'single' | 'clutter'.
         rng: the episode's generator (all sampling comes from it).
         config: scene knobs.
+        accept_try: take the layout of this try without rendering it to check the part is in view (a
+            replay, :func:`rebuild_scene`, that knows which try the original took); None = check each.
 
     Raises:
         ValueError: unknown kind; RuntimeError when no layout in :data:`MAX_LAYOUT_TRIES` shows the part.
@@ -271,7 +274,10 @@ def build_scene(task: Task, kind: str, rng: np.random.Generator, config: SceneCo
                 continue
             objects = _drop(client, models, poses)
             scene = Scene(client, camera, task, objects[0], objects, robot, table, attempt, kind, config, poses)
-            if all(_upright(obj) for obj in objects):
+            if accept_try is not None:
+                if attempt == accept_try:
+                    return scene
+            elif all(_upright(obj) for obj in objects):
                 frame = scene.render()
                 if int(scene.part_mask(frame).sum()) >= cfg.min_visible_part_pixels:
                     return scene
@@ -285,21 +291,25 @@ def build_scene(task: Task, kind: str, rng: np.random.Generator, config: SceneCo
         raise
 
 
-def rebuild_scene(scene: Scene, reuse: Scene | None = None) -> Scene:
+def rebuild_scene(scene: Scene, reuse: Scene | None = None, rng: np.random.Generator | None = None) -> Scene:
     """``scene`` built again in a world of its own: the same table and robot, the same object models dropped
     at the same table poses and settled the same way. For executing several grasps from one scene: each in
     a world of its own, since ``restoreState`` in a world a grasp already ran in keeps some of that run's
-    solver state. (The layouts :func:`build_scene` drew and rejected before are not redone: removed
-    bodies leave nothing behind that the settling depends on, which the check below confirms every time.)
+    solver state.
+
+    The layouts :func:`build_scene` drew and rejected before the one it kept are not redone, which is exact
+    for most scenes; where it is not (the rejected bodies changed how the kept ones settled), ``rng`` — the
+    episode's generator in the state the original build started from — replays the whole build.
 
     Args:
         scene: the scene to copy (left as it is).
         reuse: a finished world (an earlier rebuild) whose PyBullet client to empty (``resetSimulation``)
             and build in, instead of connecting a new one (which costs as much as the settling);
             ``reuse`` is then spent. None: a new client.
+        rng: the generator for the replay; None: no replay.
 
-    Raises ``RuntimeError`` when the rebuilt objects do not stand exactly where ``scene``'s do (a
-    nondeterministic build, or ``scene``'s objects moved since it was built).
+    Raises ``RuntimeError`` when the rebuilt objects do not stand exactly where ``scene``'s do (no replay,
+    a nondeterministic build, or ``scene``'s objects moved since it was built).
     """
     import pybullet as p
 
@@ -316,7 +326,17 @@ def rebuild_scene(scene: Scene, reuse: Scene | None = None) -> Scene:
         raise
     world = Scene(client, scene.camera, scene.task, objects[0], objects, robot, table, scene.tries, scene.kind,
                   scene.config, scene.layout)
-    if not all(np.array_equal(a.pose(), b.pose()) for a, b in zip(objects, scene.objects, strict=True)):
+    if _same_poses(world, scene):
+        return world
+    world.close()
+    if rng is not None and scene.tries > 1:
+        world = build_scene(scene.task, scene.kind, rng, scene.config, accept_try=scene.tries)
+        if _same_poses(world, scene):
+            return world
         world.close()
-        raise RuntimeError(f"the rebuilt {scene.kind} scene for task {scene.task.name!r} differs from the original")
-    return world
+    raise RuntimeError(f"the rebuilt {scene.kind} scene for task {scene.task.name!r} differs from the original")
+
+
+def _same_poses(world: Scene, scene: Scene) -> bool:
+    return len(world.objects) == len(scene.objects) and all(
+        np.array_equal(a.pose(), b.pose()) for a, b in zip(world.objects, scene.objects, strict=True))

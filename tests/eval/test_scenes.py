@@ -72,6 +72,26 @@ def test_rebuild_scene_gives_a_new_client_with_the_same_world_or_refuses():
         a.close()
 
 
+def test_rebuild_replays_the_build_where_rejected_layouts_changed_the_settling():
+    # The evaluation's mug.handle clutter episode 1027 (default config): 3 layouts drawn, and its objects
+    # settle elsewhere when the 2 rejected ones were never spawned.
+    from pipeline.eval.episode import episode_rng
+
+    task = load_tasks()["mug.handle"]
+    a = build_scene(task, "clutter", episode_rng(task.name, "clutter", 1027))
+    try:
+        assert a.tries == 3
+        with pytest.raises(RuntimeError, match="differs from the original"):
+            rebuild_scene(a)
+        b = rebuild_scene(a, rng=episode_rng(task.name, "clutter", 1027))
+        try:
+            assert b.client != a.client and np.array_equal(poses(a), poses(b))
+        finally:
+            b.close()
+    finally:
+        a.close()
+
+
 def test_the_target_stands_like_any_distractor():
     from pipeline.eval.scenes import _place
     from pipeline.sim.objects import build_object
