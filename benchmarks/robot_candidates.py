@@ -64,7 +64,7 @@ def run_scene(task, seed: int, top_k: int, kind: str = "single") -> dict:
         timing = cands[0].extras.get("timing", {}) if cands else {}
 
         def attempt(grasp) -> tuple[str, float]:
-            world = rebuild_scene(scene)
+            world = rebuild_scene(scene, rng=np.random.default_rng(seed))  # the build's, for a replay
             try:
                 robot, target = world.robot, world.target
                 t0 = time.perf_counter()
