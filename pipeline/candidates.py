@@ -52,9 +52,9 @@ class CandidateConfig:
     table_distance: float = 0.008
     table_min_fraction: float = 0.15
     normal_radius: float = 0.024
-    # The sampling budget, chosen on the evaluation's dev episodes (docs/benchmarks.md): 32 seeds × 6
-    # in-plane angles lifted as often as 64 × 8 at 0.4 of the cost; 24 seeds, 4 azimuths, 6 angles and 2
-    # depths lifted less often.
+    # The sampling budget, chosen on the evaluation's dev episodes (docs/evaluation.md): 32 seeds × 6
+    # in-plane angles lifted as often as 64 × 8 for 0.7 of the generator's time; 24 seeds, 4 azimuths,
+    # 6 angles and 2 depths lifted less often.
     num_seeds: int = 32
     approach_tilts: tuple[float, ...] = (0.0, 30.0, 60.0)
     approach_azimuths: int = 6
