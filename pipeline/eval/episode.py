@@ -7,8 +7,9 @@ frame of the same camera and sensed as a camera and detector would (:mod:`pipeli
 ``run_methods(prepared, methods, runtime)`` (:mod:`pipeline.eval.methods`) then runs each method on it:
 the decision, the execution, the score. All methods of an episode see the same scene, gestures and
 noise, so their results are paired. Each execution gets a world of its own, rebuilt from the prepared
-scene's objects and layout (:func:`pipeline.eval.scenes.rebuild_scene`) and checked against it: a
-PyBullet snapshot restored in the world an earlier method ran in keeps some of that run's solver state.
+scene's objects and layout, or by replaying the build from the episode's seed where that settles
+otherwise (:func:`pipeline.eval.scenes.rebuild_scene`), and checked against it: a PyBullet snapshot
+restored in the world an earlier method ran in keeps some of that run's solver state.
 
 Randomness: one generator per episode, ``numpy.random.default_rng([seed, crc32(task), crc32(scene)])``;
 the scene draws from it first, then the point the person means, the person, the gestures and the
