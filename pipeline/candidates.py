@@ -303,14 +303,14 @@ def _segment_min(values: np.ndarray, segment: np.ndarray, n: int, fill: float) -
 
 def _frame_pairs(
     P: np.ndarray, N: np.ndarray | None, approaches: np.ndarray, ref: np.ndarray, other: np.ndarray, A: int,
-    x_range: tuple[float, float], across: float, z_max: float | tuple[float, float, float],
+    x_range: tuple[float, float], across: float, heights: tuple[float, float, float],
     cos_friction: float = 1.0, alive: np.ndarray | None = None,
 ) -> tuple[np.ndarray, ...]:
     """Neighbours ``P`` (n, 3) (relative to the seed; normals ``N`` or None) as (frame, neighbour) pairs in
     grasp coordinates x (approach), y (closing), z (height): those within ``x_range`` along the approach,
-    ``across`` of its axis and ``z_max`` in height (or ``(z_max, x_front, z_front)``: ``z_front`` beyond
-    ``x_front`` along the approach), for frames ``f = approach · A + angle`` (only the ``alive`` (K·A,)
-    ones if given).
+    ``across`` of its axis and, with ``heights = (z_max, x_front, z_front)``, ``z_max`` in height (``z_front``
+    beyond ``x_front`` along the approach), for frames ``f = approach · A + angle`` (only the ``alive``
+    (K·A,) ones if given).
 
     The frame of angle θ has y = cos θ·ref + sin θ·other and z = x × y = cos θ·other − sin θ·ref (see
     :func:`_frames`; ``ref``, ``other`` (K, 3) per approach), so a pair's coordinates under every angle come
@@ -329,11 +329,8 @@ def _frame_pairs(
     theta = np.pi * np.arange(A) / A
     cos, sin = np.cos(theta), np.sin(theta)
     z_all = p_other[:, None] * cos - p_ref[:, None] * sin  # (m, A)
-    if isinstance(z_max, tuple):
-        z_back, x_front, z_front = z_max
-        keep = np.abs(z_all) <= np.where(x_pair > x_front, z_front, z_back)[:, None]
-    else:
-        keep = np.abs(z_all) <= z_max
+    z_max, x_front, z_front = heights
+    keep = np.abs(z_all) <= np.where(x_pair > x_front, z_front, z_max)[:, None]
     if alive is not None:
         keep &= alive.reshape(K, A)[ki]
     e, angle = np.nonzero(keep)
@@ -447,7 +444,7 @@ def _evaluate_seed(
         return None
     far_nbr = np.asarray(far_tree.query_ball_point(seed, float(np.hypot(across, back - d_lo))), dtype=int)
     fx, fy, fz, f_frame, _ = _frame_pairs(far_points[far_nbr] - seed, None, approaches, ref, other, A,
-                                          (d_lo - back, -near_back), across, z_max, alive=alive)
+                                          (d_lo - back, -near_back), across, heights, alive=alive)
     x, y, z, frame_of = (np.concatenate(v) for v in ((x, fx), (y, fy), (z, fz), (frame_of, f_frame)))
     near_z = np.abs(z) < fh
     live = alive[frame_of]
