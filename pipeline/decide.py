@@ -8,6 +8,9 @@
                    (rotation_mapping='paper': argmax s_i − λ‖I − R_hᵀR_i‖_F, the paper's eq. 4)
     generator off: direct_grasp(C^T, R_h)
 
+:func:`decide` is :func:`propose` (everything up to the candidates) then :func:`choose_grasp` (the rotation
+mapping and the selection), so variants that differ only in the selection can share one proposal.
+
 Why the closing axis and not R_h by default: the paper's R_h takes the approach from the hand (towards the
 index tip), but a person shows a grasp reaching in along their own arm, from where they stand; the robot
 across the table reaches in another way, and copying the hand's approach sent it into approaches it
@@ -227,7 +230,8 @@ def decide(
     bank: Bank | Memory,
     config: DecideConfig | None = None,
 ) -> Decision:
-    """Run the decision for one observation (see the module docs for the stages and their switches).
+    """Run the decision for one observation (see the module docs for the stages and their switches):
+    :func:`propose`, then :func:`choose_grasp`.
 
     Args:
         observation: the RGB-D frame.
@@ -239,6 +243,32 @@ def decide(
     Raises:
         pipeline.pointing.PointingError: the pointing gesture does not hit anything.
         ValueError: no triplet passes the filters; the contact point has no depth.
+    """
+    cfg = config or DecideConfig()
+    return choose_grasp(propose(observation, pointing, grasp_gesture, bank, cfg), grasp_gesture, cfg)
+
+
+# The DecideConfig fields only :func:`choose_grasp` reads: configs differing in these share a proposal.
+SELECTION_FIELDS = ("rotation", "rotation_mapping", "lam", "lam_closing")
+
+
+def proposal_key(config: DecideConfig) -> str:
+    """A key equal for two configs exactly when :func:`propose` makes the same proposal under them."""
+    from dataclasses import replace
+
+    return repr(replace(config, **{f: getattr(DecideConfig, f) for f in SELECTION_FIELDS}))
+
+
+def propose(
+    observation: Observation,
+    pointing: HandPose | None,
+    grasp_gesture: HandPose | None,
+    bank: Bank | Memory,
+    config: DecideConfig | None = None,
+) -> Decision:
+    """Everything of a decision that does not depend on how the grasp gesture ranks grasps: the target
+    region, retrieval, transfer, C^T and the generator's candidates (no grasp chosen yet). Arguments and
+    errors as for :func:`decide`; configs with the same :func:`proposal_key` give the same proposal.
     """
     from pipeline.features.offline import estimate_mask
     from pipeline.pointing import crop_with_padding, locate_target
@@ -347,16 +377,7 @@ def decide(
         decision.contact_pixel = contact_pixel
         decision.contact_point = contact_point_3d(contact_pixel, observation.depth, observation.intrinsics)
 
-    # --- rotation mapping
-    if cfg.rotation and use_gesture:
-        decision.R_h = hand_rotation(grasp_gesture.keypoints_3d, grasp_gesture.side)
-        if cfg.rotation_mapping == "closing":
-            decision.closing = hand_closing(grasp_gesture.keypoints_3d, grasp_gesture.side)
-    elif not cfg.rotation:
-        notes.append("no rotation mapping")
-    lap("rotation")
-
-    # --- grasp pose
+    # --- grasp candidates
     if cfg.generator:
         from pipeline.candidates import generate_candidates
 
@@ -367,6 +388,29 @@ def decide(
             observation, cfg.candidate_config, attention_center=decision.contact_point,
             attention_sigma=cfg.attention_sigma, object_mask=seeds,
         )
+        lap("grasp")
+    return decision
+
+
+def choose_grasp(proposal: Decision, grasp_gesture: HandPose | None, config: DecideConfig | None = None) -> Decision:
+    """The decision that ranks ``proposal``'s candidates with the grasp gesture's rotation mapping (or the
+    direct pose without the generator); a new :class:`Decision`, ``proposal`` is left as it was."""
+    from dataclasses import replace
+
+    cfg = config or DecideConfig()
+    decision = replace(proposal, timings=dict(proposal.timings), notes=list(proposal.notes))
+    timings, notes = decision.timings, decision.notes
+    clock = time.perf_counter()
+    if cfg.rotation and cfg.grasp_gesture and grasp_gesture is not None:
+        decision.R_h = hand_rotation(grasp_gesture.keypoints_3d, grasp_gesture.side)
+        if cfg.rotation_mapping == "closing":
+            decision.closing = hand_closing(grasp_gesture.keypoints_3d, grasp_gesture.side)
+    elif not cfg.rotation:
+        notes.append("no rotation mapping")
+    timings["rotation"] = time.perf_counter() - clock
+
+    clock = time.perf_counter()
+    if cfg.generator:
         if decision.candidates:
             # The generator already weighted its scores by the Gaussian attention around C^T.
             if decision.closing is not None:
@@ -378,11 +422,11 @@ def decide(
             notes.append("the generator found no candidate: direct pose instead")
         else:
             notes.append("the generator found no candidate")
-        lap("grasp")
+        timings["grasp"] = timings.get("grasp", 0.0) + time.perf_counter() - clock
     if decision.grasp is None and (not cfg.generator or cfg.direct_fallback):
         R = decision.R_h if decision.R_h is not None else VIEW_ALIGNED
         decision.grasp = direct_grasp(decision.contact_point, R, cfg.direct_width, inset=cfg.direct_inset)
-        lap("direct")
+        timings["direct"] = time.perf_counter() - clock
     return decision
 
 

@@ -85,6 +85,8 @@ class PreparedEpisode:
         R_intended_cam: ``(3, 3)`` the task's gripper orientation, camera frame (the oracle's only).
         candidate_seed: seed for the grasp candidate sampler.
         executed: the world of the latest execution (:func:`execute`), None before the first.
+        proposals: the decision proposals its methods share (:func:`pipeline.decide.propose`, by
+            :func:`pipeline.decide.proposal_key`; filled by :class:`pipeline.eval.methods.Runtime`).
     """
 
     task: Task
@@ -103,6 +105,7 @@ class PreparedEpisode:
     candidate_seed: int
     timings: dict[str, float] = field(default_factory=dict)
     executed: object | None = None
+    proposals: dict[str, object] = field(default_factory=dict)
 
     @property
     def key(self) -> str:

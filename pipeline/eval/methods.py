@@ -8,7 +8,8 @@
   orientation through the same generator: what execution allows).
 - :class:`Runtime` runs one method on a :class:`pipeline.eval.episode.PreparedEpisode`: the runtime's own
   :func:`pipeline.decide.decide` with the method's stage switches, on the observation and the gestures as
-  the runtime sensed them. Its :class:`MethodDecision` carries the stages of the funnel the decision
+  the runtime sensed them. Methods that differ only in the selection share the episode's
+  :func:`pipeline.decide.propose` (the decisions are the same as alone, the time is spent once). Its :class:`MethodDecision` carries the stages of the funnel the decision
   itself reaches (the pointed target on the intended object; the gesture top-K holding a triplet of the
   target's category and part; the chosen source of that category and part); :func:`pipeline.eval.episode.score`
   adds contact, execution and success.
@@ -256,17 +257,16 @@ class Runtime:
         )
 
     def _pipeline(self, prep: PreparedEpisode, method) -> MethodDecision:
-        from pipeline.decide import decide
+        from pipeline.decide import choose_grasp
         from pipeline.pointing import PointingError
 
         cfg = self.decide_config(prep, method)
         stages = method_stages(method)
         if method.pointing and prep.pointing.pose is None:
             return MethodDecision(None, None, error=prep.pointing.why, outcome="pointing_failed", stages=stages)
-        pointing = prep.pointing.pose if method.pointing else None
         grasp = prep.grasp.pose if method.grasp_gesture else None
         try:
-            d = decide(prep.observation, pointing, grasp, self.bank, cfg)
+            d = choose_grasp(self._proposal(prep, cfg), grasp, cfg)
         except PointingError as exc:
             return MethodDecision(None, None, error=str(exc), outcome="pointing_failed", stages=stages)
         except ValueError as exc:  # no triplet passes the filter, no depth under the contact point
@@ -281,6 +281,26 @@ class Runtime:
             stages["source_matches_part"] = self.of_target_part(prep, d.source_id)
         return MethodDecision(d.contact_pixel, d.grasp, retrieved=list(d.retrieved_ids[:5]), backend=d.backend,
                               timings=dict(d.timings), decision=d, stages=stages)
+
+    def _proposal(self, prep: PreparedEpisode, cfg):
+        """:func:`pipeline.decide.propose` on the episode under ``cfg``, made once for all the episode's methods
+        that differ only in the selection (the full pipeline, w/o rotation mapping, the paper's R_h): the
+        same proposal, or the same error, as each would have made alone."""
+        from pipeline.decide import propose, proposal_key
+        from pipeline.pointing import PointingError
+
+        key = proposal_key(cfg)
+        if key not in prep.proposals:
+            pointing = prep.pointing.pose if cfg.pointing else None
+            grasp = prep.grasp.pose if cfg.grasp_gesture else None
+            try:
+                prep.proposals[key] = propose(prep.observation, pointing, grasp, self.bank, cfg)
+            except (PointingError, ValueError) as exc:
+                prep.proposals[key] = exc
+        made = prep.proposals[key]
+        if isinstance(made, Exception):
+            raise made
+        return made
 
     def candidates_config(self, seed: int):
         from dataclasses import replace

@@ -36,6 +36,21 @@ def test_episode_is_deterministic_scored_and_order_free(tiny_bank):
     assert a.objects == 1 and a.gesture_error_mm["pointing"] > 0
 
 
+def test_methods_differing_in_selection_share_the_proposal_not_the_result(tiny_bank):
+    shared = ["full", "no_rotation", "paper_rotation"]
+    prep = prepare_episode(load_tasks()["mug.handle"], "single", 2)
+    try:
+        together = run_methods(prep, [METHODS[m] for m in shared], Runtime(tiny_bank))
+        assert len(prep.proposals) == 1
+    finally:
+        prep.close()
+    for name, rec in zip(shared, together, strict=True):
+        _, alone = _run(tiny_bank, [name])
+        a, b = rec.to_json(), alone.to_json()
+        a.pop("timings"), b.pop("timings")
+        assert a == b
+
+
 def test_every_execution_starts_from_the_prepared_world(tiny_bank):
     # Restoring a snapshot in the world an earlier grasp ran in kept some of that run's solver state: on
     # this cluttered episode the oracle's grasp left the scene differently after a random point's grasp.

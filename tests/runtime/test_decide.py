@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from pipeline.candidates import CandidateConfig
-from pipeline.decide import VIEW_ALIGNED, DecideConfig, decide
+from pipeline.decide import VIEW_ALIGNED, DecideConfig, choose_grasp, decide, propose, proposal_key
 from pipeline.grasp import closing_deviation, frobenius_deviation
 from pipeline.retrieval import Memory, entries_from_table
 from pipeline.rotation import hand_closing, hand_rotation
@@ -66,6 +66,24 @@ def test_full_pipeline(bank, episode):
     x0, y0, x1, y1 = d.roi_box
     assert x0 <= d.transferred_points[:, 0].min() and d.transferred_points[:, 0].max() < x1
     assert d.roi_mask[v - y0, u - x0]  # C^T is on the target object found under the pointed pixel
+
+
+def test_selection_variants_share_one_proposal(bank, episode):
+    closing = DecideConfig(candidate_config=LIGHT, top_k=3)
+    variants = [closing, DecideConfig(candidate_config=LIGHT, top_k=3, rotation_mapping="paper"),
+                DecideConfig(candidate_config=LIGHT, top_k=3, rotation=False)]
+    assert len({proposal_key(c) for c in variants}) == 1
+    assert proposal_key(DecideConfig(candidate_config=LIGHT, top_k=4)) != proposal_key(closing)
+    assert proposal_key(DecideConfig(candidate_config=LIGHT, top_k=3, grasp_gesture=False)) != proposal_key(closing)
+    proposal = propose(episode.observation, episode.pointing, episode.grasp, bank, closing)
+    assert proposal.grasp is None and proposal.R_h is None and proposal.candidates
+    for cfg in variants:
+        alone = decide(episode.observation, episode.pointing, episode.grasp, bank, cfg)
+        shared = choose_grasp(proposal, episode.grasp, cfg)
+        assert shared.chosen_index == alone.chosen_index and shared.notes == alone.notes
+        np.testing.assert_array_equal(shared.grasp.t, alone.grasp.t)
+        np.testing.assert_array_equal(shared.grasp.R, alone.grasp.R)
+    assert proposal.grasp is None and proposal.R_h is None and not proposal.notes  # choosing left it as it was
 
 
 def test_the_papers_rotation_rule_ranks_by_eq_4(bank, episode):
