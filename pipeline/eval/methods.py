@@ -9,10 +9,11 @@
 - :class:`Runtime` runs one method on a :class:`pipeline.eval.episode.PreparedEpisode`: the runtime's own
   :func:`pipeline.decide.decide` with the method's stage switches, on the observation and the gestures as
   the runtime sensed them. Methods that differ only in the selection share the episode's
-  :func:`pipeline.decide.propose` (the decisions are the same as alone, the time is spent once). Its :class:`MethodDecision` carries the stages of the funnel the decision
-  itself reaches (the pointed target on the intended object; the gesture top-K holding a triplet of the
-  target's category and part; the chosen source of that category and part); :func:`pipeline.eval.episode.score`
-  adds contact, execution and success.
+  :func:`pipeline.decide.propose` (the decisions are the same as alone, the time is spent once). Its
+  :class:`MethodDecision` carries the stages of the funnel the decision itself reaches (the pointed
+  target on the intended object; the gesture top-K holding a triplet of the target's category and part;
+  the chosen source of that category and part); :func:`pipeline.eval.episode.score` adds contact,
+  execution and success.
 
 A triplet "is of the target's category and part" when its bank ``category`` is the bank's name of the
 task's category and its ``part`` is the task's part, or the part's HOI4D label (``pipeline/sim/tables/
@@ -286,7 +287,7 @@ class Runtime:
         """:func:`pipeline.decide.propose` on the episode under ``cfg``, made once for all the episode's methods
         that differ only in the selection (the full pipeline, w/o rotation mapping, the paper's R_h): the
         same proposal, or the same error, as each would have made alone."""
-        from pipeline.decide import propose, proposal_key
+        from pipeline.decide import proposal_key, propose
         from pipeline.pointing import PointingError
 
         key = proposal_key(cfg)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from pipeline.candidates import CandidateConfig
-from pipeline.decide import VIEW_ALIGNED, DecideConfig, choose_grasp, decide, propose, proposal_key
+from pipeline.decide import VIEW_ALIGNED, DecideConfig, choose_grasp, decide, proposal_key, propose
 from pipeline.grasp import closing_deviation, frobenius_deviation
 from pipeline.retrieval import Memory, entries_from_table
 from pipeline.rotation import hand_closing, hand_rotation
