@@ -6,8 +6,9 @@ GraspNet/GPD-style geometric sampling on the single-view cloud (ten Pas et al., 
 1. back-project the depth (camera frame), crop to the workspace, voxel-downsample;
 2. find the table plane (RANSAC): its points are neither seeds nor obstacles — the hand is checked against
    the plane itself (every finger and palm corner above it by ``table_clearance``);
-3. normals by kNN PCA, oriented toward the camera;
-4. seeds on the object (optionally inside a mask, optionally weighted by a Gaussian attention around C^T);
+3. seeds on the object (optionally inside a mask, optionally weighted by a Gaussian attention around C^T);
+4. normals by kNN PCA, oriented toward the camera, of the points the checks read them from: the seeds and
+   their neighbours within the hand's reach;
 5. approaches: top-down (against the table normal), tilted cones around it, and against the seed normal;
    in-plane closing angles over [0, π); a few depths;
 6. per frame, in grasp coordinates (x approach, y closing, z height): the slab swept by the fingers must
@@ -86,13 +87,15 @@ class CandidateConfig:
 
 @dataclass
 class SceneCloud:
-    """The cloud the sampler works on, camera frame: ``points`` (N, 3), ``normals`` (N, 3) toward the
-    camera, ``table`` (N,) bool, ``target`` (N,) bool (seed-eligible), ``up`` (3,) unit table normal,
-    ``plane_offset``: the table plane is ``up · p + plane_offset = 0`` (None when no table was found);
-    ``T_base_cam`` (4, 4) when the camera is calibrated to the robot."""
+    """The cloud the sampler works on, camera frame: ``points`` (N, 3), ``table`` (N,) bool, ``target`` (N,)
+    bool (seed-eligible), ``up`` (3,) unit table normal, ``plane_offset``: the table plane is
+    ``up · p + plane_offset = 0`` (None when no table was found); ``T_base_cam`` (4, 4) when the camera is
+    calibrated to the robot.
+
+    No normals: the sampler estimates them (:func:`estimate_normals` on ``points``) only where its checks
+    read them, around its seeds."""
 
     points: np.ndarray
-    normals: np.ndarray
     table: np.ndarray
     target: np.ndarray
     up: np.ndarray
@@ -117,7 +120,7 @@ def build_scene_cloud(
     T_base_cam: np.ndarray | None = None,
     target_mask: np.ndarray | None = None,
 ) -> SceneCloud:
-    """Crop, downsample, find the table and normals of a camera-frame cloud ``points_cam`` (N, 3).
+    """Crop, downsample and find the table of a camera-frame cloud ``points_cam`` (N, 3).
 
     ``target_mask`` (N,) bool marks the points seeds may come from (default: every non-table point).
     """
@@ -167,10 +170,7 @@ def build_scene_cloud(
         if big and aligned:
             up, offset = n, d
             table = pts @ n + d < cfg.table_distance
-    # Table points are neither seeds nor obstacles: only the others need a normal (from all neighbours).
-    normals = np.tile(-up / np.linalg.norm(up), (len(pts), 1))
-    normals[~table] = estimate_normals(pts, np.flatnonzero(~table), cfg.normal_radius, _NORMAL_NEIGHBOURS)
-    return SceneCloud(pts, normals, table, flags & ~table, up / np.linalg.norm(up), offset, T)
+    return SceneCloud(pts, table, flags & ~table, up / np.linalg.norm(up), offset, T)
 
 
 def estimate_normals(points: np.ndarray, query: np.ndarray, radius: float, max_nn: int) -> np.ndarray:
@@ -344,16 +344,27 @@ def _frame_pairs(
     return x, y, z, frame, good
 
 
+def _hand_extent(cfg: CandidateConfig) -> tuple[float, float]:
+    """The hand's half-extent across the approach axis, and the radius around a seed holding every point
+    the jaw tests of :func:`_evaluate_seed` see (fingertips at the deepest grasp back to the finger roots
+    at the shallowest)."""
+    g = cfg.gripper
+    across = float(np.hypot(max(g.palm_width, g.max_width + 2 * g.finger_thickness) / 2,
+                            max(g.palm_depth, g.finger_height) / 2))
+    near_back = g.finger_length - min(cfg.depths)
+    return across, float(np.hypot(across, max(near_back, max(cfg.depths))))
+
+
 def _evaluate_seed(
-    points: np.ndarray, normals: np.ndarray, tree, far_points: np.ndarray, far_tree, seed: np.ndarray,
+    points: np.ndarray, normals: np.ndarray, nbr: np.ndarray, far_points: np.ndarray, far_tree, seed: np.ndarray,
     up: np.ndarray, plane_offset: float | None, cfg: CandidateConfig, approaches: np.ndarray, rotations: np.ndarray,
     cos_friction: float,
 ) -> _SeedGrasps | None:
     """Every (approach × in-plane angle × depth) grasp at ``seed`` (3,) that passes the checks, with its score;
     ``approaches`` (K, 3) and their ``rotations`` (K, A, 3, 3) (:func:`_frames`).
 
-    ``points``/``normals`` (N, 3) are the obstacles (the scene minus the table; ``tree`` indexes them),
-    ``far_points`` (M, 3) the same at a coarser voxel size (``far_tree``) for the hand's path behind the jaws.
+    ``points``/``normals`` (N, 3) are the obstacles (the scene minus the table), ``nbr`` the indices of
+    those within :func:`_hand_extent`'s radius of the seed (only their normals are read), ``far_points`` (M, 3) the same at a coarser voxel size (``far_tree``) for the hand's path behind the jaws.
     Frames are indexed ``f = approach · A + angle`` (A in-plane angles) and each check is one batched pass
     over flat (frame, neighbour) pairs, kept only where the check can still matter: the occupancy profile
     sees the thin slab between the jaws, the collision tests only frames whose cluster fits the gripper and
@@ -361,9 +372,8 @@ def _evaluate_seed(
     Returns None when no grasp passes.
     """
     g = cfg.gripper
-    # Half-extent of the hand across the approach axis, and how far back along it the hand sweeps.
-    across = float(np.hypot(max(g.palm_width, g.max_width + 2 * g.finger_thickness) / 2,
-                            max(g.palm_depth, g.finger_height) / 2))
+    across = _hand_extent(cfg)[0]
+    # How far back along the approach the hand sweeps.
     back = g.finger_length + g.palm_thickness + cfg.approach_clearance
     half = g.max_width / 2 + g.finger_thickness
     ft, fh = g.finger_thickness, g.finger_height / 2
@@ -382,7 +392,6 @@ def _evaluate_seed(
     # for frames still alive after the jaw tests.
     near_back = g.finger_length - d_lo
     ref, other = rotations[:, 0, :, 1], rotations[:, 0, :, 2]  # (K, 3): y and z of angle 0
-    nbr = np.asarray(tree.query_ball_point(seed, float(np.hypot(across, max(near_back, d_hi)))), dtype=int)
     # Beyond the palm's face at the deepest grasp only the fingers pass: there, only a finger's height.
     heights = (z_max, d_hi - g.finger_length, fh)
     x, y, z, frame_of, good = _frame_pairs(points[nbr] - seed, normals[nbr], approaches, ref, other, A,
@@ -585,21 +594,28 @@ def candidates_from_cloud(
         weights = weights + 1e-12
     n = min(cfg.num_seeds, len(eligible))
     seeds = rng.choice(eligible, size=n, replace=False, p=weights / weights.sum())
-    obstacle = ~cloud.table
-    points, normals = cloud.points[obstacle], cloud.normals[obstacle]
-    tree = cKDTree(points)
+    obstacle = np.flatnonzero(~cloud.table)
+    points = cloud.points[obstacle]
+    seed_nbr = [np.asarray(n, dtype=int) for n in
+                cKDTree(points).query_ball_point(cloud.points[seeds], _hand_extent(cfg)[1], return_sorted=False)]
+    # Normals only of the points the checks read them from (the seeds are among their own neighbours),
+    # each from its neighbourhood in the whole cloud, table included.
+    used = np.unique(np.concatenate(seed_nbr))
+    normals = np.zeros_like(points)
+    normals[used] = estimate_normals(cloud.points, obstacle[used], cfg.normal_radius, _NORMAL_NEIGHBOURS)
+    seed_normals = normals[np.searchsorted(obstacle, seeds)]
     far_points = _voxel_downsample(points, np.ones(len(points), bool), _FAR_VOXEL_FACTOR * cfg.voxel_size)[0]
     far_tree = cKDTree(far_points)
     cos_friction = np.cos(np.radians(cfg.friction_deg))
     found = []
     shared = _approach_directions(cloud.up, cfg)
     shared_frames = _frames(shared, cfg.num_angles).reshape(len(shared), cfg.num_angles, 3, 3)
-    for s in seeds:
+    for s, nbr, normal in zip(seeds, seed_nbr, seed_normals):
         approaches, rotations = shared, shared_frames
-        if _normal_approach(cloud.up, cloud.normals[s], cfg):
-            approaches = np.concatenate([shared, -cloud.normals[s][None]])
+        if _normal_approach(cloud.up, normal, cfg):
+            approaches = np.concatenate([shared, -normal[None]])
             rotations = np.concatenate([shared_frames, _frames(approaches[-1:], cfg.num_angles)[None]])
-        seed_grasps = _evaluate_seed(points, normals, tree, far_points, far_tree, cloud.points[s], cloud.up,
+        seed_grasps = _evaluate_seed(points, normals, nbr, far_points, far_tree, cloud.points[s], cloud.up,
                                      cloud.plane_offset, cfg, approaches, rotations, cos_friction)
         if seed_grasps is not None:
             found.append(seed_grasps)

@@ -217,3 +217,14 @@ def test_table_plane_fit_is_the_same_in_a_forked_worker():
     with mp.get_context("fork").Pool(1) as pool:
         there = pool.apply(_fit_in_child, (pts,))
     assert np.array_equal(here[0], there[0]) and here[1:] == there[1:]
+
+
+def test_normals_of_some_points_are_those_of_the_whole_cloud():
+    # The sampler estimates normals only near its seeds: each must be the one the whole cloud's pass gives.
+    from pipeline.candidates import estimate_normals
+
+    pts = _plane_with_clutter(1)
+    every = estimate_normals(pts, np.arange(len(pts)), 0.024, 24)
+    some = np.random.default_rng(0).choice(len(pts), 300, replace=False)
+    assert np.array_equal(estimate_normals(pts, some, 0.024, 24), every[some])
+    assert np.allclose(np.linalg.norm(every, axis=1), 1.0) and np.all(np.einsum("ij,ij->i", every, -pts) > 0)
