@@ -34,7 +34,9 @@ Variation defaults (:class:`Variation`) and where they come from:
 - ``hold_off`` 3–6 cm, ``wrist_deg`` 8°, ``open_fraction`` 0–25 %, ``finger_deg`` 3°: chosen, not measured
   — a hand shown in the air is held near the part, not on it, and a little less closed.
 - ``reach_deg`` 45°: each try of a pointing gesture comes at the point from up to this far round (and a
-  third to a half of it up or down from) the line to the shoulder: the arm moves to be seen.
+  third to a half of it up or down from) the line to the shoulder: the arm moves to be seen. When none
+  of those is seen (a point near the edge of the view on the person's own side, where the hand comes
+  in from outside it), the person reaches round and comes at it from any side, 10–85° above the table.
 
 All randomness comes from the ``rng`` the caller passes. Frames: world = the robot base frame, z up,
 metres; joints are returned in the world frame (the camera senses them, :mod:`pipeline.eval.sensing`).
@@ -193,23 +195,38 @@ def pointing_gesture(person: Person, point: np.ndarray, rng: np.random.Generator
         rng: the episode's generator.
         variation: aim error, fingertip distance, roll.
         in_view: as for :func:`grasp_gesture`: of up to :data:`ATTEMPTS` tries (each with its own
-            distance, aim error and roll) the first the camera sees is taken, else the first.
+            distance, aim error and roll) the first the camera sees is taken; when none is seen, of as many
+            more coming at the point from any side (the person reaches round); none at all: the first try.
     """
-    tries = [_pointing_once(person, np.asarray(point, dtype=np.float64), rng, variation) for _ in range(ATTEMPTS)]
-    return next((kp for kp in tries if in_view is None or in_view(kp)), tries[0])
+    point = np.asarray(point, dtype=np.float64)
+    tries = [_pointing_once(person, point, rng, variation) for _ in range(ATTEMPTS)]
+    if in_view is None:
+        return tries[0]
+    shown = next((kp for kp in tries if in_view(kp)), None)
+    if shown is None:
+        # None of the comfortable ways is seen (a point near the edge of the view, on the person's side):
+        # they reach round to come at it from any side.
+        around = [_pointing_once(person, point, rng, variation, around=True) for _ in range(ATTEMPTS)]
+        shown = next((kp for kp in around if in_view(kp)), tries[0])
+    return shown
 
 
-def _pointing_once(person: Person, point: np.ndarray, rng: np.random.Generator, variation: Variation) -> np.ndarray:
+def _pointing_once(person: Person, point: np.ndarray, rng: np.random.Generator, variation: Variation,
+                   around: bool = False) -> np.ndarray:
     art = GRASP_TYPES["pointing"].articulation.jittered(rng, np.radians(variation.finger_deg))
     local = person.hand.local_keypoints(art, person.side)
     finger = _unit(local[INDEX_TIP] - local[INDEX_MCP])
-    # Each try comes at the point from a little elsewhere round the line to the shoulder (the arm moves).
+    # Each try comes at the point from a little elsewhere round the line to the shoulder (the arm moves),
+    # or, reaching round, from anywhere above the table.
     to_shoulder = _unit(person.shoulder - point)
-    azimuth = np.arctan2(to_shoulder[1], to_shoulder[0]) + np.radians(rng.uniform(-variation.reach_deg,
-                                                                                   variation.reach_deg))
-    elevation = np.arcsin(np.clip(to_shoulder[2], -1.0, 1.0)) + np.radians(
-        rng.uniform(-variation.reach_deg / 3, variation.reach_deg / 2))
-    elevation = float(np.clip(elevation, np.radians(10.0), np.radians(85.0)))
+    if around:
+        azimuth, elevation = rng.uniform(0.0, 2 * np.pi), np.radians(rng.uniform(10.0, 85.0))
+    else:
+        azimuth = np.arctan2(to_shoulder[1], to_shoulder[0]) + np.radians(rng.uniform(-variation.reach_deg,
+                                                                                       variation.reach_deg))
+        elevation = np.arcsin(np.clip(to_shoulder[2], -1.0, 1.0)) + np.radians(
+            rng.uniform(-variation.reach_deg / 3, variation.reach_deg / 2))
+        elevation = float(np.clip(elevation, np.radians(10.0), np.radians(85.0)))
     towards_person = np.array([np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth),
                                np.sin(elevation)])
     tip = point + rng.uniform(*variation.point_distance) * towards_person

@@ -64,6 +64,19 @@ def test_in_view_makes_the_person_try_another_way():
     assert np.array_equal(never, first)  # nothing seen: the first try
 
 
+def test_a_person_not_seen_from_their_side_reaches_round():
+    # The camera sees only hands on the far side of the point from the person (−y): no comfortable try is
+    # seen, one of the reaching-round ones is.
+    person, point = _person(), np.array([0.45, 0.05, 0.06])
+    far_side = lambda kp: bool(np.all(kp[:, 1] < point[1] + 0.01))  # noqa: E731
+    rng = np.random.default_rng(3)
+    assert not any(far_side(pointing_gesture(person, point, rng)) for _ in range(50))
+    kp = pointing_gesture(person, point, np.random.default_rng(3), in_view=far_side)
+    assert far_side(kp)
+    finger = (kp[INDEX_TIP] - kp[INDEX_MCP]) / np.linalg.norm(kp[INDEX_TIP] - kp[INDEX_MCP])
+    assert np.degrees(np.arccos(finger @ (point - kp[INDEX_TIP]) / np.linalg.norm(point - kp[INDEX_TIP]))) < 15
+
+
 def test_grasp_gesture_is_the_clip_hand_placement_held_off_the_part():
     model = build_object("mug", np.random.default_rng(3))
     target = grasp_target_for(model.grasps, "handle", "hook")
