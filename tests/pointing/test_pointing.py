@@ -158,20 +158,34 @@ def test_no_hand_is_a_clear_error(scene_obs):
         locate_target(None, scene_obs)
 
 
-def test_bent_finger_is_a_clear_error(scene_obs):
+def test_finger_turned_away_from_the_hand_is_a_clear_error(scene_obs):
     kp, d = _pointing([0.12, 0.0, 0.35], [0.0, 0.1, 0.65])
-    curled = kp.copy()
-    down = np.array([0.0, 1.0, 0.0])
-    curled[INDEX_DIP] = curled[INDEX_PIP] + 0.025 * down
-    curled[INDEX_TIP] = curled[INDEX_DIP] + 0.02 * (down - d) / np.linalg.norm(down - d)
+    side = np.cross(d, [0.0, 1.0, 0.0])
+    side /= np.linalg.norm(side)
+    turned = kp.copy()
+    for j, s in zip((INDEX_PIP, INDEX_DIP, INDEX_TIP), (0.04, 0.065, 0.085), strict=True):
+        turned[j] = kp[INDEX_MCP] + s * side  # the finger points at right angles to the hand
     with pytest.raises(PointingError, match="too bent"):
-        locate_target(_hand(curled), scene_obs)
+        locate_target(_hand(turned), scene_obs)
+
+
+def test_two_joints_on_a_line_still_point(scene_obs):
+    """Sensed joints are centimetres off: two of the four on the finger's line (and the wrist near it) are
+    enough, the others may be anywhere."""
+    kp, d = _pointing([0.12, 0.0, 0.35], [0.0, 0.1, 0.65])
+    noisy = kp.copy()
+    up = np.cross(d, np.cross([0.0, 1.0, 0.0], d))
+    noisy[INDEX_PIP] += 0.025 * up / np.linalg.norm(up)
+    noisy[INDEX_DIP] -= 0.02 * up / np.linalg.norm(up)
+    res = locate_target(_hand(noisy), scene_obs)
+    assert res.inliers.tolist() == [True, False, False, True]
+    assert np.degrees(np.arccos(np.clip(res.direction @ d, -1, 1))) < 2.0
 
 
 def test_short_finger_is_a_clear_error(scene_obs):
     kp, d = _pointing([0.12, 0.0, 0.35], [0.0, 0.1, 0.65])
     short = kp.copy()
-    for j, s in zip((INDEX_MCP, INDEX_PIP, INDEX_DIP, INDEX_TIP), (0.01, 0.02, 0.03, 0.04), strict=True):
+    for j, s in zip((INDEX_MCP, INDEX_PIP, INDEX_DIP, INDEX_TIP), (0.01, 0.018, 0.026, 0.034), strict=True):
         short[j] = kp[WRIST] + s * d
     with pytest.raises(PointingError, match="too short"):
         locate_target(_hand(short), scene_obs)
