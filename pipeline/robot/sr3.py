@@ -196,9 +196,11 @@ def _dls_iterate(q: np.ndarray, J: np.ndarray, err: np.ndarray, damping: float =
     dq = _dls_step(J, err, damping)
     # Active set: a joint pressed against a limit that the step pushes further out is frozen, and the
     # step is recomputed with the others, so clamping does not stall the solver at the limit.
+    # Only the rows with a frozen joint: for the others the recomputed step is the same.
     blocked = ((q <= JOINT_LOWER + 1e-9) & (dq < 0)) | ((q >= JOINT_UPPER - 1e-9) & (dq > 0))
-    if blocked.any():
-        dq = _dls_step(J * ~blocked[:, None, :], err, damping)
+    redo = np.flatnonzero(blocked.any(axis=1))
+    if len(redo):
+        dq[redo] = _dls_step(J[redo] * ~blocked[redo, None, :], err[redo], damping)
     # Cap the step so the linearisation stays valid, then clamp into the limits.
     scale = np.minimum(1.0, 0.5 / np.maximum(np.abs(dq).max(axis=1), 1e-12))[:, None]
     return np.clip(q + dq * scale, JOINT_LOWER, JOINT_UPPER)
@@ -249,23 +251,25 @@ def reachable(T_base_tcp: np.ndarray, T_flange_tcp: np.ndarray = T_FLANGE_TCP, i
     azimuth = np.arctan2(T[:, 1, 3], T[:, 0, 3])
     seeds = np.concatenate([np.tile(_SCREEN_SEEDS[0], (n, 1)), np.tile(_SCREEN_SEEDS[1], (n, 1))])
     seeds[:, 0] = np.tile(azimuth, 2)
+    # Rows (seed · n + pose) still iterating, and their state: only the poses no seed has solved yet
+    # iterate, as the out-of-reach few would otherwise keep the whole batch iterating to the last step.
+    pose = np.tile(np.arange(n), 2)
     targets = np.concatenate([T, T])
     q = seeds
     R, p = _chain(q)
     err = _pose_error(targets, R[:, 5], p[:, 5])
-    ok = _within_tolerance(err, 2e-4, 2e-3)
-    for _ in range(iterations):
-        # Only the poses no seed has solved yet iterate: the out-of-reach few would otherwise keep the
-        # whole batch iterating to the last step.
-        solved = (ok & within_limits(q)).reshape(2, n).any(axis=0)
-        rows = np.flatnonzero(~np.tile(solved, 2))
-        if len(rows) == 0:
+    solved = np.zeros(n, bool)
+    for step in range(iterations + 1):
+        solved[pose[_within_tolerance(err, 2e-4, 2e-3) & within_limits(q)]] = True
+        live = ~solved[pose]
+        if step == iterations or not live.any():
             break
-        q[rows] = _dls_iterate(q[rows], _chain_jacobian(R[rows], p[rows]), err[rows])
-        R[rows], p[rows] = _chain(q[rows])
-        err[rows] = _pose_error(targets[rows], R[rows, 5], p[rows, 5])
-        ok[rows] = _within_tolerance(err[rows], 2e-4, 2e-3)
-    return (ok & within_limits(q)).reshape(2, n).any(axis=0)
+        if not live.all():
+            pose, targets, q, R, p, err = pose[live], targets[live], q[live], R[live], p[live], err[live]
+        q = _dls_iterate(q, _chain_jacobian(R, p), err)
+        R, p = _chain(q)
+        err = _pose_error(targets, R[:, 5], p[:, 5])
+    return solved
 
 
 def flange_pose_for_tcp(T_base_tcp: np.ndarray, T_flange_tcp: np.ndarray = T_FLANGE_TCP) -> np.ndarray:

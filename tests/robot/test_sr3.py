@@ -107,6 +107,16 @@ def test_the_quick_reach_screen_finds_fk_poses_and_rejects_far_ones():
     assert not ok[40:].any()
 
 
+def test_the_reach_screen_answers_each_pose_as_if_alone():
+    # Solved poses leave the batch while the others iterate on: no pose's answer may depend on the others.
+    rng = np.random.default_rng(6)
+    T = sr3.forward_kinematics(rng.uniform(sr3.JOINT_LOWER, sr3.JOINT_UPPER, size=(16, 6))) @ sr3.T_FLANGE_TCP
+    T[::3, :3, 3] *= 1.6  # some out of reach, iterating to the end
+    together = sr3.reachable(T)
+    assert 0 < together.sum() < len(T)
+    assert np.array_equal(together, [sr3.reachable(T[i : i + 1])[0] for i in range(len(T))])
+
+
 def test_a_straight_line_is_traced_by_waypoints_on_it_or_refused():
     from pipeline.robot.protocols import UnreachableError
 
