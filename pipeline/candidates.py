@@ -103,10 +103,30 @@ class SceneCloud:
     T_base_cam: np.ndarray | None = None
 
 
+# Column by column: numpy reduces a C-ordered (n, 3) array along its rows (``axis=0``) or across its three
+# columns (``axis=1``) many times slower than it reduces or compares each column alone.
+def _column_min(a: np.ndarray) -> np.ndarray:
+    """``(3,)`` the least value of each column of ``a`` (n, 3)."""
+    return np.array([a[:, k].min() for k in range(3)])
+
+
+def _column_max(a: np.ndarray) -> np.ndarray:
+    """``(3,)`` the greatest value of each column of ``a`` (n, 3)."""
+    return np.array([a[:, k].max() for k in range(3)])
+
+
+def _in_box(a: np.ndarray, lower, upper) -> np.ndarray:
+    """``(n,)`` whether each row of ``a`` (n, 3) lies within ``lower`` ≤ row ≤ ``upper`` ((3,) each)."""
+    ok = (a[:, 0] >= lower[0]) & (a[:, 0] <= upper[0])
+    for k in (1, 2):
+        ok &= (a[:, k] >= lower[k]) & (a[:, k] <= upper[k])
+    return ok
+
+
 def _voxel_downsample(points: np.ndarray, flags: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray]:
     """Mean point per voxel; a voxel is flagged when most of its points are."""
-    ijk = np.floor((points - points.min(axis=0)) / voxel).astype(np.int64)
-    dims = ijk.max(axis=0) + 1
+    ijk = np.floor((points - _column_min(points)) / voxel).astype(np.int64)
+    dims = _column_max(ijk) + 1
     keys = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
     _, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
     sums = np.stack([np.bincount(inverse, weights=points[:, k], minlength=len(counts)) for k in range(3)], axis=1)
@@ -138,16 +158,16 @@ def build_scene_cloud(
         if T is None:
             return idx
         base = points[idx] @ T[:3, :3].T + T[:3, 3]
-        ok = np.all((base >= cfg.workspace_lower) & (base <= cfg.workspace_upper), axis=1)
+        ok = _in_box(base, cfg.workspace_lower, cfg.workspace_upper)
         return idx[ok & (np.hypot(base[:, 0], base[:, 1]) > cfg.robot_base_radius)]
 
     idx = np.flatnonzero(keep)
     on_target = in_workspace(pts, idx[flags[idx]]) if target_mask is not None else []
     if len(on_target):
         # Only what the hand can meet around the target matters (and a patch of table for the plane fit).
-        lo, hi = pts[on_target].min(axis=0), pts[on_target].max(axis=0)
+        lo, hi = _column_min(pts[on_target]), _column_max(pts[on_target])
         reach = cfg.gripper.max_width + cfg.gripper.finger_length + cfg.gripper.palm_thickness + cfg.approach_clearance
-        idx = idx[np.all((pts[idx] >= lo - reach) & (pts[idx] <= hi + reach), axis=1)]
+        idx = idx[_in_box(pts[idx], lo - reach, hi + reach)]
     if len(idx) < 3:
         raise ValueError("no depth points left in the workspace to sample grasps from")
     # Downsampled first: the workspace test then runs on a few voxel centres, not on every pixel.

@@ -228,3 +228,12 @@ def test_normals_of_some_points_are_those_of_the_whole_cloud():
     some = np.random.default_rng(0).choice(len(pts), 300, replace=False)
     assert np.array_equal(estimate_normals(pts, some, 0.024, 24), every[some])
     assert np.allclose(np.linalg.norm(every, axis=1), 1.0) and np.all(np.einsum("ij,ij->i", every, -pts) > 0)
+
+
+def test_the_column_helpers_match_numpy_s_reductions():
+    from pipeline.candidates import _column_max, _column_min, _in_box
+
+    a = np.random.default_rng(2).normal(size=(500, 3))
+    assert np.array_equal(_column_min(a), a.min(axis=0)) and np.array_equal(_column_max(a), a.max(axis=0))
+    lo, hi = (-0.5, -1.0, 0.0), np.array([0.5, 1.0, 2.0])
+    assert np.array_equal(_in_box(a, lo, hi), np.all((a >= lo) & (a <= hi), axis=1))
