@@ -564,14 +564,18 @@ def _reachable(t: np.ndarray, R: np.ndarray, depth: np.ndarray, T_base_cam: np.n
 def _nms_indices(t: np.ndarray, R: np.ndarray, score: np.ndarray, distance: float, angle_deg: float) -> np.ndarray:
     """Indices kept by greedy NMS, best score first."""
     order = np.argsort(-score, kind="stable")
-    t, R = t[order], R[order]
+    R = R[order]
+    # One array per coordinate: the distances are then a few whole-array operations (see _column_min).
+    x, y, z = (np.ascontiguousarray(t[order, k]) for k in range(3))
     alive = np.ones(len(order), bool)
     kept = []
     for i in range(len(order)):
         if not alive[i]:
             continue
         kept.append(i)
-        near = i + 1 + np.flatnonzero(alive[i + 1 :] & (np.linalg.norm(t[i + 1 :] - t[i], axis=1) < distance))
+        rest = i + 1 + np.flatnonzero(alive[i + 1 :])
+        dx, dy, dz = x[rest] - x[i], y[rest] - y[i], z[rest] - z[i]
+        near = rest[np.sqrt(dx * dx + dy * dy + dz * dz) < distance]
         alive[near[orientation_distance(R[i], R[near]) < np.radians(angle_deg)]] = False
     return order[np.asarray(kept, dtype=int)]
 
