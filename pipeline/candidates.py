@@ -384,7 +384,8 @@ def _evaluate_seed(
     ``approaches`` (K, 3) and their ``rotations`` (K, A, 3, 3) (:func:`_frames`).
 
     ``points``/``normals`` (N, 3) are the obstacles (the scene minus the table), ``nbr`` the indices of
-    those within :func:`_hand_extent`'s radius of the seed (only their normals are read), ``far_points`` (M, 3) the same at a coarser voxel size (``far_tree``) for the hand's path behind the jaws.
+    those within :func:`_hand_extent`'s radius of the seed (only their normals are read), ``far_points``
+    (M, 3) the same at a coarser voxel size (``far_tree``) for the hand's path behind the jaws.
     Frames are indexed ``f = approach · A + angle`` (A in-plane angles) and each check is one batched pass
     over flat (frame, neighbour) pairs, kept only where the check can still matter: the occupancy profile
     sees the thin slab between the jaws, the collision tests only frames whose cluster fits the gripper and
@@ -634,7 +635,7 @@ def candidates_from_cloud(
     found = []
     shared = _approach_directions(cloud.up, cfg)
     shared_frames = _frames(shared, cfg.num_angles).reshape(len(shared), cfg.num_angles, 3, 3)
-    for s, nbr, normal in zip(seeds, seed_nbr, seed_normals):
+    for s, nbr, normal in zip(seeds, seed_nbr, seed_normals, strict=True):
         approaches, rotations = shared, shared_frames
         if _normal_approach(cloud.up, normal, cfg):
             approaches = np.concatenate([shared, -normal[None]])
