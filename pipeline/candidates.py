@@ -53,10 +53,10 @@ class CandidateConfig:
     table_distance: float = 0.008
     table_min_fraction: float = 0.15
     normal_radius: float = 0.024
-    # The sampling budget, chosen on the evaluation's dev episodes (docs/evaluation.md): 32 seeds × 6
-    # in-plane angles lifted as often as 64 × 8 for 0.7 of the generator's time; 24 seeds, 4 azimuths,
-    # 6 angles and 2 depths lifted less often.
-    num_seeds: int = 32
+    # The sampling budget, chosen on the evaluation's dev episodes (docs/evaluation.md): 6 in-plane angles
+    # lifted as often as 8, and 16 seeds as often as 24 or 32 (the seeds are drawn around C^T) for 0.75
+    # of 32's time; 4 azimuths and 2 depths lifted less often.
+    num_seeds: int = 16
     approach_tilts: tuple[float, ...] = (0.0, 30.0, 60.0)
     approach_azimuths: int = 6
     use_normal_approach: bool = True
