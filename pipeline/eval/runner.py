@@ -198,14 +198,20 @@ def _episode_runner(bank: str, backend: str | None, weights: dict[str, str], tas
     return run
 
 
-def _check_same_bank_filter(options: EvalOptions) -> None:
-    """Records of one results folder come from one slice of the bank: resuming with another is refused."""
+def _previous_meta(out: Path) -> dict:
+    """The ``meta`` of the report an earlier call wrote into ``out`` (empty when there is none)."""
     import json
 
-    previous = Path(options.out) / "report.json"
-    if not previous.exists():
+    previous = Path(out) / "report.json"
+    return json.loads(previous.read_text()).get("meta", {}) if previous.exists() else {}
+
+
+def _check_same_bank_filter(options: EvalOptions) -> None:
+    """Records of one results folder come from one slice of the bank: resuming with another is refused."""
+    meta = _previous_meta(options.out)
+    if not meta:
         return
-    before = json.loads(previous.read_text()).get("meta", {}).get("bank filter", "none")
+    before = meta.get("bank filter", "none")
     if before != (options.bank_where or "none"):
         raise ValueError(f"{options.out} holds episodes run with the bank filter {before!r}, not "
                          f"{options.bank_where or 'none'!r}: use another --out")
@@ -232,8 +238,12 @@ def run_eval(options: EvalOptions) -> dict:
     work = plan(suite, methods, store.done())
     factory = partial(_episode_runner, str(options.bank), options.backend, dict(options.weights),
                       str(options.tasks_csv) if options.tasks_csv else None, options.bank_where, options.embedder)
+    # A resumed run's wall time is the sum over its calls (only the calls that ran something count).
+    earlier = _previous_meta(options.out)
+    earlier_wall = float(earlier.get("wall s, all calls", earlier.get("wall s this call", 0.0)))
     started = time.perf_counter()
     run_plan(work, factory, store, options.workers, options.progress)
+    wall = time.perf_counter() - started
     meta = {
         "bank": str(options.bank),
         "bank filter": options.bank_where or "none",
@@ -246,6 +256,7 @@ def run_eval(options: EvalOptions) -> dict:
         "ranking embedder": options.embedder or "each row's own",
         "workers": options.workers,
         "runs this call": work.runs,
-        "wall s this call": round(time.perf_counter() - started, 1),
+        "wall s this call": round(wall, 1),
+        "wall s, all calls": round(earlier_wall + (wall if work.runs else 0.0), 1),
     }
     return write_report(options.out, [m.name for m in methods], meta)

@@ -103,7 +103,14 @@ def test_run_eval_wires_suite_records_and_report(tiny_bank, tmp_path):
     assert set(rows[0]["funnel"]) == set(FUNNEL) and rows[0]["funnel"]["topk_has_part"] is None
     assert report["meta"]["seeds"] == "0…0" and report["gesture_sensing"]["single/seen"]["pointing"]["episodes"] == 1
     assert (tmp_path / "ev" / "report.md").exists() and (tmp_path / "ev" / "sr.png").exists()
-    assert run_eval(opts)["suites"] == report["suites"]  # resumed: nothing left to run, same numbers
+    again = run_eval(opts)
+    assert again["suites"] == report["suites"]  # resumed: nothing left to run, same numbers
+    assert again["meta"]["runs this call"] == 0
+    assert again["meta"]["wall s, all calls"] == report["meta"]["wall s, all calls"]
+    more = run_eval(EvalOptions(**{**vars(opts), "methods": ["random_point", "no_generator"]}))  # resumed with more
+    assert more["meta"]["runs this call"] == 1
+    assert more["meta"]["wall s, all calls"] == pytest.approx(report["meta"]["wall s, all calls"]
+                                                              + more["meta"]["wall s this call"], abs=0.11)
     with pytest.raises(ValueError, match="unknown tasks"):
         run_eval(EvalOptions(bank=tiny_bank, out=tmp_path / "ev2", tasks=["nope"]))
     assert EvalOptions(bank=tiny_bank, out=tmp_path, split="test", seed=3).first_seed == 1003
