@@ -255,7 +255,6 @@ def fit_plane_ransac(points: np.ndarray, distance: float, iterations: int, seed:
     return n, d, count
 
 
-
 def _perpendicular(a: np.ndarray) -> np.ndarray:
     """A unit vector ⊥ to each row of ``a`` (K, 3)."""
     helper = np.where(np.abs(a[:, [0]]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
@@ -364,15 +363,15 @@ def _frame_pairs(
     return x, y, z, frame, good
 
 
-def _hand_extent(cfg: CandidateConfig) -> tuple[float, float]:
-    """The hand's half-extent across the approach axis, and the radius around a seed holding every point
-    the jaw tests of :func:`_evaluate_seed` see (fingertips at the deepest grasp back to the finger roots
-    at the shallowest)."""
+def _hand_extent(cfg: CandidateConfig) -> tuple[float, float, float]:
+    """The hand's half-extent across the approach axis; how far behind a seed the finger roots lie at the
+    shallowest grasp; and the radius around a seed holding every point the jaw tests of
+    :func:`_evaluate_seed` see (fingertips at the deepest grasp back to those finger roots)."""
     g = cfg.gripper
     across = float(np.hypot(max(g.palm_width, g.max_width + 2 * g.finger_thickness) / 2,
                             max(g.palm_depth, g.finger_height) / 2))
     near_back = g.finger_length - min(cfg.depths)
-    return across, float(np.hypot(across, max(near_back, max(cfg.depths))))
+    return across, near_back, float(np.hypot(across, max(near_back, max(cfg.depths))))
 
 
 def _evaluate_seed(
@@ -393,7 +392,7 @@ def _evaluate_seed(
     Returns None when no grasp passes.
     """
     g = cfg.gripper
-    across = _hand_extent(cfg)[0]
+    across, near_back, _ = _hand_extent(cfg)
     # How far back along the approach the hand sweeps.
     back = g.finger_length + g.palm_thickness + cfg.approach_clearance
     half = g.max_width / 2 + g.finger_thickness
@@ -411,7 +410,6 @@ def _evaluate_seed(
     # Pairs near the jaws (from the fingertips back to the finger roots at the shallowest depth) come from
     # the fine cloud; the collision tests further back along the approach, from the coarse one and only
     # for frames still alive after the jaw tests.
-    near_back = g.finger_length - d_lo
     ref, other = rotations[:, 0, :, 1], rotations[:, 0, :, 2]  # (K, 3): y and z of angle 0
     # Beyond the palm's face at the deepest grasp only the fingers pass: there, only a finger's height.
     heights = (z_max, d_hi - g.finger_length, fh)
@@ -622,7 +620,7 @@ def candidates_from_cloud(
     obstacle = np.flatnonzero(~cloud.table)
     points = cloud.points[obstacle]
     seed_nbr = [np.asarray(n, dtype=int) for n in
-                cKDTree(points).query_ball_point(cloud.points[seeds], _hand_extent(cfg)[1], return_sorted=False)]
+                cKDTree(points).query_ball_point(cloud.points[seeds], _hand_extent(cfg)[2], return_sorted=False)]
     # Normals only of the points the checks read them from (the seeds are among their own neighbours),
     # each from its neighbourhood in the whole cloud, table included.
     used = np.unique(np.concatenate(seed_nbr))

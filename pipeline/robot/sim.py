@@ -216,7 +216,7 @@ class SimSR3:
         # about as much as the motor command.
         for q in np.asarray(q_path, dtype=np.float64).tolist():
             self._hold_arm(q)
-            self._p.stepSimulation(physicsClientId=self.client)
+            self.step()
         if not settle or len(q_path) == 0:
             return
         target = q_path[-1]

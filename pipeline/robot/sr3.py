@@ -145,14 +145,20 @@ def _pose_error(T_target: np.ndarray, R: np.ndarray, p: np.ndarray) -> np.ndarra
     return np.concatenate([dp, _rotvec(R_err)], axis=-1)
 
 
+# The IK solver's defaults: iterations per seed, position (m) and rotation (rad) tolerances.
+IK_ITERATIONS = 200
+IK_POSITION_TOLERANCE = 1e-4
+IK_ROTATION_TOLERANCE = 1e-3
+
+
 def inverse_kinematics(
     T_base_flange: np.ndarray,
     seed: np.ndarray | None = None,
     *,
     restarts: int = 48,
-    max_iterations: int = 200,
-    position_tolerance: float = 1e-4,
-    rotation_tolerance: float = 1e-3,
+    max_iterations: int = IK_ITERATIONS,
+    position_tolerance: float = IK_POSITION_TOLERANCE,
+    rotation_tolerance: float = IK_ROTATION_TOLERANCE,
     rng: np.random.Generator | int | None = 0,
 ) -> np.ndarray | None:
     """Joint angles (6,) rad that put the flange at ``T_base_flange`` (4, 4), or None when unreachable.
@@ -309,7 +315,8 @@ def line_waypoints(q0: np.ndarray, T_base_tcp: np.ndarray, T_flange_tcp: np.ndar
         # iterations instead of crawling the 5 mm from the previous one.
         ahead = _dls_step(_chain_jacobian(R, p), _pose_error(targets[k], R[:, 5], p[:, 5]), 1e-6)[0]
         seed = np.clip(path[-1] + ahead, JOINT_LOWER, JOINT_UPPER)
-        q, (R, p) = _solve_batch(targets[k], seed[None], 200, 1e-4, 1e-3)
+        q, (R, p) = _solve_batch(targets[k], seed[None], IK_ITERATIONS, IK_POSITION_TOLERANCE,
+                                 IK_ROTATION_TOLERANCE)
         if not q.size or np.max(np.abs(q[0] - path[-1])) > LINE_MAX_JUMP:
             raise UnreachableError(
                 f"straight line to TCP {np.round(T1[:3, 3], 3).tolist()} leaves the SR3's reach or joint limits "
