@@ -239,6 +239,133 @@ def _solve_batch(
     return q[keep], (R[keep], p[keep])
 
 
+# The closed form. The SR3's wrist is not spherical (joint 5 sits 0.136 m off joint 4's axis, the flange 0.1035 m
+# along joint 6's), but its IK still reduces to one unknown: the flange's z axis is joint 6's axis, so joint 5's
+# origin w = flange − 0.1035·z is known; joint 5's axis u is ⟂ z (a circle of angle φ), joint 4's origin is
+# w − 0.136·u, and joints 1–3 (a planar two-link arm in the vertical plane through the base axis) put it there
+# in four ways (arm in front or behind, elbow one way or the other); such a (φ, branch) is a solution when u is
+# also ⟂ joint 4's axis, one scalar equation f(φ) = 0, and joints 4–6 then follow in closed form.
+# The numbers, from the chain: shoulder (joints 1 and 2) at JOINT_ORIGINS[0]; links to joints 3 and 4 in the
+# arm plane (x, z), of lengths _L1, _L2 at angles _A1, _A2 from the link's z axis toward its x axis.
+_SHOULDER = JOINT_ORIGINS[0] + JOINT_ORIGINS[1]
+_L1, _L2 = float(np.hypot(*JOINT_ORIGINS[2, [0, 2]])), float(np.hypot(*JOINT_ORIGINS[3, [0, 2]]))
+_A1, _A2 = float(np.arctan2(*JOINT_ORIGINS[2, [0, 2]])), float(np.arctan2(*JOINT_ORIGINS[3, [0, 2]]))
+_D5, _D6 = float(JOINT_ORIGINS[4, 1]), float(JOINT_ORIGINS[5, 2])
+_BRANCHES = np.array([[1.0, 1.0], [1.0, -1.0], [-1.0, 1.0], [-1.0, -1.0]])  # (arm side, elbow sign)
+# f is sampled at this many angles over the arc of φ that the two-link arm can reach (clustered toward the
+# arc's ends, where the elbow angle changes fastest), each sign change refined by Illinois regula falsi.
+_CLOSED_FORM_SAMPLES = 64
+_CLOSED_FORM_STEPS = 12
+_CLOSED_FORM_TOLERANCE = 1e-9  # m and rotation-matrix entries
+_FINE_GRID = np.linspace(0.0, 1.0, 17)  # around an extremum of f: two sample intervals, 8× finer
+
+
+def _closed_form_f(w, e1, e2, phi, branch=None):
+    """f at angles ``phi`` (n, m) for wrist points ``w`` and circle bases ``e1``, ``e2`` (n, 3): (4, n, m) for
+    every branch, or (n, m) for each row's ``branch`` (n,)."""
+    c, s = np.cos(phi), np.sin(phi)
+    u = [c * e1[:, k, None] + s * e2[:, k, None] for k in range(3)]
+    d = [w[:, k, None] - _D5 * u[k] - _SHOULDER[k] for k in range(3)]
+    horizontal = np.hypot(d[0], d[1])
+    gamma = np.arctan2(horizontal, d[2])
+    radial = (u[0] * d[0] + u[1] * d[1]) / np.maximum(horizontal, 1e-300)
+    beta0 = np.arccos(np.clip((d[0] ** 2 + d[1] ** 2 + d[2] ** 2 - _L1**2 - _L2**2) / (2 * _L1 * _L2), -1.0, 1.0))
+    if branch is None:
+        side, elbow = _BRANCHES[:, 0, None, None], _BRANCHES[:, 1, None, None]
+    else:
+        side, elbow = _BRANCHES[branch, 0][:, None], _BRANCHES[branch, 1][:, None]
+    beta = elbow * beta0
+    t = side * gamma - _A2 + beta - np.arctan2(_L2 * np.sin(beta), _L1 + _L2 * np.cos(beta))
+    return side * radial * np.sin(t) + u[2] * np.cos(t)
+
+
+def ik_solutions(T_base_flange: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Every joint configuration (closed form, see above; joint limits *not* applied) that puts the flange at
+    each of the poses ``T_base_flange`` (N, 4, 4): ``(pose index (M,), q (M, 6))``, angles in [−π, π).
+
+    Up to sampling: two solutions closer together than f's samples can be missed (the configuration a pose
+    came from, for 0.5 % of random configurations within the limits; no pose the DLS screen solves among
+    3 698 recorded candidate poses); every answer puts the flange on its pose to 1e-9."""
+    T = np.asarray(T_base_flange, dtype=np.float64).reshape(-1, 4, 4)
+    none = np.zeros(0, int), np.zeros((0, 6))
+    z = T[:, :3, 2]
+    w = T[:, :3, 3] - _D6 * z
+    helper = np.where(np.abs(z[:, [0]]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    e1 = np.cross(z, helper)
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(z, e1)
+    # |joint 4 − shoulder|² = |v|² + D5² − 2·D5·ρ·cos(φ − φ0) must not exceed (L1 + L2)²: an arc around φ0.
+    v = w - _SHOULDER
+    a1, a2 = np.einsum("ij,ij->i", v, e1), np.einsum("ij,ij->i", v, e2)
+    rho = np.hypot(a1, a2)
+    kappa = (np.einsum("ij,ij->i", v, v) + _D5**2 - (_L1 + _L2) ** 2) / (2 * _D5 * np.maximum(rho, 1e-300))
+    idx = np.flatnonzero(kappa <= 1.0)
+    if not len(idx):
+        return none
+    half_arc = np.arccos(np.clip(kappa[idx], -1.0, 1.0))
+    grid = -np.cos(np.pi * np.arange(_CLOSED_FORM_SAMPLES) / (_CLOSED_FORM_SAMPLES - 1))
+    phi = np.arctan2(a2[idx], a1[idx])[:, None] + half_arc[:, None] * grid
+    w, e1, e2 = w[idx], e1[idx], e2[idx]
+    f = _closed_form_f(w, e1, e2, phi)  # (4, n, m)
+    branch, row, k = np.nonzero((f[..., :-1] > 0) != (f[..., 1:] > 0))
+    a, b = phi[row, k], phi[row, k + 1]
+    fa, fb = f[branch, row, k], f[branch, row, k + 1]
+    # Two roots between neighbouring samples show no sign change, but an extremum of f between them does:
+    # around every extremum that keeps its sign, f is sampled again, finer.
+    mid = f[..., 1:-1]
+    rise, fall = mid - f[..., :-2], f[..., 2:] - mid
+    same_sign = ((f[..., :-2] > 0) == (mid > 0)) & ((mid > 0) == (f[..., 2:] > 0))
+    x_branch, x_row, x_k = np.nonzero((rise * fall <= 0) & same_sign)
+    if len(x_row):
+        fine = phi[x_row, x_k, None] + (phi[x_row, x_k + 2] - phi[x_row, x_k])[:, None] * _FINE_GRID
+        ff = _closed_form_f(w[x_row], e1[x_row], e2[x_row], fine, x_branch)
+        j, k = np.nonzero((ff[:, :-1] > 0) != (ff[:, 1:] > 0))
+        branch, row = np.concatenate([branch, x_branch[j]]), np.concatenate([row, x_row[j]])
+        a, b = np.concatenate([a, fine[j, k]]), np.concatenate([b, fine[j, k + 1]])
+        fa, fb = np.concatenate([fa, ff[j, k]]), np.concatenate([fb, ff[j, k + 1]])
+    if not len(row):
+        return none
+    w, e1, e2 = w[row], e1[row], e2[row]
+    kept_b = np.zeros(len(row), bool)
+    for _ in range(_CLOSED_FORM_STEPS):
+        x = b - fb * (b - a) / (fb - fa)
+        x = np.where(np.isfinite(x), x, (a + b) / 2)
+        fx = _closed_form_f(w, e1, e2, x[:, None], branch)[:, 0]
+        same = (fx > 0) == (fb > 0)
+        # Illinois: the end kept twice in a row has its value halved, so the bracket shrinks from both sides.
+        fa = np.where(same, np.where(kept_b, fa / 2, fa), fb)
+        a = np.where(same, a, b)
+        kept_b = same
+        b, fb = x, fx
+    side, elbow = _BRANCHES[branch, 0], _BRANCHES[branch, 1]
+    u = np.cos(b)[:, None] * e1 + np.sin(b)[:, None] * e2
+    d = w - _D5 * u - _SHOULDER
+    beta = elbow * np.arccos(np.clip((np.einsum("ij,ij->i", d, d) - _L1**2 - _L2**2) / (2 * _L1 * _L2), -1.0, 1.0))
+    q1 = np.arctan2(side * d[:, 1], side * d[:, 0])
+    q2 = np.arctan2(side * np.hypot(d[:, 0], d[:, 1]), d[:, 2]) - _A1 - np.arctan2(
+        _L2 * np.sin(beta), _L1 + _L2 * np.cos(beta))
+    q3 = _A2 - _A1 - beta
+    # Frame after joint 3: Rz(q1)·Ry(q2 − q3); joint 4 turns u (its y axis after joint 4) into place.
+    c1, s1, ct, st = np.cos(q1), np.sin(q1), np.cos(q2 - q3), np.sin(q2 - q3)
+    x3, y3, z3 = (np.stack(col, axis=1) for col in (
+        (c1 * ct, s1 * ct, -st), (-s1, c1, np.zeros_like(c1)), (c1 * st, s1 * st, ct)))
+    q4 = np.arctan2(-np.einsum("ij,ij->i", u, x3), np.einsum("ij,ij->i", u, y3))
+    x4 = np.cos(q4)[:, None] * x3 + np.sin(q4)[:, None] * y3
+    z_row = T[idx[row], :3, 2]
+    q5 = np.arctan2(-np.einsum("ij,ij->i", z_row, x4), np.einsum("ij,ij->i", z_row, z3))
+    x5 = np.cos(q5)[:, None] * x4 + np.sin(q5)[:, None] * z3
+    x_row = T[idx[row], :3, 0]
+    q6 = np.arctan2(np.einsum("ij,ij->i", x_row, u), np.einsum("ij,ij->i", x_row, x5))
+    q = (np.stack([q1, q2, q3, q4, q5, q6], axis=1) + np.pi) % (2 * np.pi) - np.pi
+    # Kept only where the flange lands on the pose: a sign change of f can also be a jump (joint 4's origin
+    # crossing the base axis), and a root that the steps did not pin down is dropped.
+    R, p = _chain(q)
+    T_row = T[idx[row]]
+    exact = (np.abs(p[:, 5] - T_row[:, :3, 3]).max(axis=1) < _CLOSED_FORM_TOLERANCE) & (
+        np.abs(R[:, 5] - T_row[:, :3, :3]).max(axis=(1, 2)) < _CLOSED_FORM_TOLERANCE)
+    return idx[row[exact]], q[exact]
+
+
 _SCREEN_SEEDS = (np.array([0.0, -0.3, -2.4, 0.0, -0.5, 0.0]), np.array([0.0, 1.0, -1.2, 3.0, 0.9, 0.0]))
 
 
@@ -248,12 +375,33 @@ def reachable(T_base_tcp: np.ndarray, T_flange_tcp: np.ndarray = T_FLANGE_TCP, i
     All poses are solved at once from two seeds each, turned toward the target (elbow high, and stretched
     with the wrist flipped: the pair that found the most solutions of tool-down-ish poses over the table);
     True means a solution was found (so the pose is reachable), False that none was found this quickly —
-    about 7 % of reachable poses over the table, which the full :func:`inverse_kinematics` would solve.
+    about 7 % of reachable poses over the table, which the full :func:`inverse_kinematics` would solve (of
+    the candidates' poses in 53 recorded screens, 282 of the 2 096 that :func:`ik_solutions` reaches).
+    Poses without a closed-form solution near the limits are answered without iterating.
     """
     T = np.asarray(T_base_tcp, dtype=np.float64).reshape(-1, 4, 4) @ np.linalg.inv(T_flange_tcp)
     n = len(T)
     if n == 0:
         return np.zeros(0, bool)
+    # A pose with no closed-form solution within the limits (widened by _SCREEN_MARGIN, as the solver stops
+    # within its tolerances) is out of reach: the DLS would only iterate it to the last step, and with it the
+    # batch. Only the others are solved.
+    i, q = ik_solutions(T)
+    maybe = np.zeros(n, bool)
+    maybe[i[within_limits(q, tol=_SCREEN_MARGIN)]] = True
+    solved = np.zeros(n, bool)
+    if maybe.any():
+        solved[maybe] = _dls_screen(T[maybe], iterations)
+    return solved
+
+
+# How far outside the joint limits a closed-form solution may lie for the DLS screen to still try its pose.
+_SCREEN_MARGIN = 0.01
+
+
+def _dls_screen(T: np.ndarray, iterations: int) -> np.ndarray:
+    """``(N,)`` bool: :func:`reachable`'s DLS from its two seeds for flange poses ``T`` (N, 4, 4)."""
+    n = len(T)
     azimuth = np.arctan2(T[:, 1, 3], T[:, 0, 3])
     seeds = np.concatenate([np.tile(_SCREEN_SEEDS[0], (n, 1)), np.tile(_SCREEN_SEEDS[1], (n, 1))])
     seeds[:, 0] = np.tile(azimuth, 2)

@@ -139,3 +139,47 @@ def test_a_straight_line_is_traced_by_waypoints_on_it_or_refused():
     far[:3, 3] = [1.2, 0.0, 0.3]
     with pytest.raises(UnreachableError, match="leaves the SR3's reach"):
         sr3.line_waypoints(q0, far)
+
+
+def test_the_closed_form_finds_the_configuration_of_almost_every_pose_and_only_exact_ones():
+    rng = np.random.default_rng(7)
+    q_true = rng.uniform(sr3.JOINT_LOWER, sr3.JOINT_UPPER, size=(4000, 6))
+    T = sr3.forward_kinematics(q_true)
+    pose, q = sr3.ik_solutions(T)
+    # Every answer is exact (joint limits are not applied: some lie outside them).
+    F = sr3.forward_kinematics(q)
+    np.testing.assert_allclose(F[:, :3, 3], T[pose, :3, 3], atol=1e-9)
+    np.testing.assert_allclose(F[:, :3, :3], T[pose, :3, :3], atol=1e-9)
+    # The configuration the pose came from is among them (up to two solutions closer than f's samples).
+    found = np.zeros(len(T), bool)
+    found[pose[np.abs(q - q_true[pose]).max(axis=1) < 1e-6]] = True
+    assert found.mean() > 0.99
+    # Beyond the arm's reach: no solution.
+    far = T[:50].copy()
+    far[:, :3, 3] *= 3.0 / np.linalg.norm(far[:, :3, 3], axis=1, keepdims=True)
+    assert len(sr3.ik_solutions(far)[0]) == 0
+
+
+def _poses_over_the_table(n: int, seed: int) -> np.ndarray:
+    """TCP poses like the candidates' (tool pointing down within 60°, anywhere over the table, some far)."""
+    rng = np.random.default_rng(seed)
+    T = np.tile(np.eye(4), (n, 1, 1))
+    tilt = rng.uniform(0, np.radians(60), n)
+    azimuth, spin = rng.uniform(-np.pi, np.pi, (2, n))
+    T[:, :3, :3] = sr3.Rotation.from_euler("ZYZ", np.stack([spin, np.pi - tilt, azimuth], axis=1)).inv().as_matrix()
+    r, a = rng.uniform(0.1, 0.95, n), rng.uniform(-np.pi, np.pi, n)
+    T[:, :3, 3] = np.stack([r * np.cos(a), r * np.sin(a), rng.uniform(0.0, 0.45, n)], axis=1)
+    return T
+
+
+def test_the_reach_screen_rejects_without_iterating_only_poses_the_dls_never_solves():
+    T = _poses_over_the_table(600, 8)
+    F = T @ np.linalg.inv(sr3.T_FLANGE_TCP)
+    dls = sr3._dls_screen(F, 60)
+    screen = sr3.reachable(T)
+    pose, q = sr3.ik_solutions(F)
+    tried = np.zeros(len(T), bool)
+    tried[pose[sr3.within_limits(q, tol=sr3._SCREEN_MARGIN)]] = True
+    assert 0.2 < dls.mean() < 0.8 and (~tried).sum() > 100  # both kinds of pose are there
+    assert not (dls & ~tried).any()  # the closed form never rules out what the DLS solves
+    assert np.array_equal(screen, dls)
