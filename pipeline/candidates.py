@@ -347,14 +347,15 @@ def _frame_pairs(
     x_pair, p_ref, p_other = along[ki, pi], on_ref[ki, pi], on_other[ki, pi]
     theta = np.pi * np.arange(A) / A
     cos, sin = np.cos(theta), np.sin(theta)
-    z_all = p_other[:, None] * cos - p_ref[:, None] * sin  # (m, A)
+    # Angle-major (A, m): numpy broadcasts over a long last axis many times faster than over one of A.
+    z_all = p_other * cos[:, None] - p_ref * sin[:, None]  # (A, m)
     z_max, x_front, z_front = heights
-    keep = np.abs(z_all) <= np.where(x_pair > x_front, z_front, z_max)[:, None]
+    keep = np.abs(z_all) <= np.where(x_pair > x_front, z_front, z_max)
     if alive is not None:
-        keep &= alive.reshape(K, A)[ki]
-    e, angle = np.nonzero(keep)
+        keep &= alive.reshape(K, A)[ki].T
+    angle, e = np.nonzero(keep)
     frame = ki[e] * A + angle
-    x, y, z = x_pair[e], p_ref[e] * cos[angle] + p_other[e] * sin[angle], z_all[e, angle]
+    x, y, z = x_pair[e], p_ref[e] * cos[angle] + p_other[e] * sin[angle], z_all[angle, e]
     good = None
     if N is not None:
         n_proj = (N @ np.concatenate([ref, other]).T).T  # (2K, n)
@@ -400,6 +401,7 @@ def _evaluate_seed(
     depth_list = np.asarray(cfg.depths, dtype=np.float64)
     d_lo, d_hi = float(depth_list.min()), float(depth_list.max())
     depths = depth_list[None, :]  # (1, D)
+    depth_col = depth_list[:, None]  # (D, 1)
     D = len(depth_list)
     nb = int(np.ceil(2 * half / _BIN))
     gap_bins = int(np.ceil((ft + 2 * cfg.margin) / _BIN))
@@ -421,13 +423,14 @@ def _evaluate_seed(
     FD = F * D
 
     # Occupancy profile along the closing axis of the slab swept by the fingers; the cluster is the run
-    # around the seed between gaps a finger (plus margins) fits into. Pairs (e, depth) below.
+    # around the seed between gaps a finger (plus margins) fits into. Pairs (depth, e) below: depth-major,
+    # as numpy broadcasts over a long last axis many times faster than over a last axis of D.
     near_z = np.abs(z) < fh
     s = np.flatnonzero(near_z & (x >= d_lo - g.finger_length) & (x <= d_hi) & (np.abs(y) < half))
-    xs_, ys_, fs_ = x[s][:, None], y[s][:, None], frame_of[s][:, None]
-    slab = (xs_ >= depths - g.finger_length) & (xs_ <= depths)  # (n_s, D)
-    b = np.clip(((ys_ + half) // _BIN).astype(int), 0, nb - 1)  # (n_s, 1)
-    fd = fs_ * D + np.arange(D)  # (n_s, D) frame × depth index
+    xs_, ys_, fs_ = x[s], y[s], frame_of[s]
+    slab = (xs_ >= depth_col - g.finger_length) & (xs_ <= depth_col)  # (D, n_s)
+    b = np.clip(((ys_ + half) // _BIN).astype(int), 0, nb - 1)  # (n_s,)
+    fd = fs_ * D + np.arange(D)[:, None]  # (D, n_s) frame × depth index
     hits = np.bincount((fd * nb + b)[slab], minlength=FD * nb).reshape(FD, nb)
     empty = hits == 0
     start = np.concatenate([np.ones((FD, 1), bool), empty[:, 1:] != empty[:, :-1]], axis=-1)
@@ -477,16 +480,16 @@ def _evaluate_seed(
     near_z = np.abs(z) < fh
     live = alive[frame_of]
     e = np.flatnonzero(live & near_z & (x >= d_lo - g.finger_length - cfg.approach_clearance))
-    xe, fde = x[e][:, None], frame_of[e][:, None] * D + np.arange(D)
-    yc, we = np.abs(y[e][:, None] - c[fde]), w[fde]
-    col = (xe >= depths - g.finger_length - cfg.approach_clearance) & (xe <= depths)
+    xe, fde = x[e], frame_of[e] * D + np.arange(D)[:, None]  # (D, n_e) as above
+    yc, we = np.abs(y[e] - c[fde]), w[fde]
+    col = (xe >= depth_col - g.finger_length - cfg.approach_clearance) & (xe <= depth_col)
     ok &= np.bincount(fde[col & (yc >= we / 2) & (yc <= we / 2 + ft)], minlength=FD) == 0
     live = ok.reshape(F, D).any(axis=1)[frame_of]
     e = np.flatnonzero(live & (np.abs(z) <= g.palm_depth / 2) & (x <= d_hi - g.finger_length))
-    xe, fde = x[e][:, None], frame_of[e][:, None] * D + np.arange(D)
-    palm_x = depths - g.finger_length
+    xe, fde = x[e], frame_of[e] * D + np.arange(D)[:, None]
+    palm_x = depth_col - g.finger_length
     palm = (xe <= palm_x) & (xe >= palm_x - g.palm_thickness - cfg.approach_clearance)
-    ok &= np.bincount(fde[palm & (np.abs(y[e][:, None] - c[fde]) <= g.palm_width / 2)], minlength=FD) == 0
+    ok &= np.bincount(fde[palm & (np.abs(y[e] - c[fde]) <= g.palm_width / 2)], minlength=FD) == 0
     ok = ok.reshape(K, A, D)
     ki, ai, di = np.nonzero(ok)
     if len(ki) == 0:
@@ -503,7 +506,7 @@ def _evaluate_seed(
     ycs = yj - cf[j]
     span = y_hi - y_lo
     band = 0.25 * span + 0.004
-    gj = np.broadcast_to(good[s][:, None], inside.shape)[inside][keep]
+    gj = np.broadcast_to(good[s], inside.shape)[inside][keep]
     sides = []
     for jaw in (ycs <= -span[j] / 2 + band[j], ycs >= span[j] / 2 - band[j]):
         n_jaw = np.bincount(j[jaw], minlength=len(chosen))
