@@ -128,9 +128,19 @@ def _voxel_downsample(points: np.ndarray, flags: np.ndarray, voxel: float) -> tu
     ijk = np.floor((points - _column_min(points)) / voxel).astype(np.int64)
     dims = _column_max(ijk) + 1
     keys = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
-    _, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
-    sums = np.stack([np.bincount(inverse, weights=points[:, k], minlength=len(counts)) for k in range(3)], axis=1)
-    flag_sum = np.bincount(inverse, weights=flags.astype(np.float64), minlength=len(counts))
+    # np.unique's (return_inverse) from a stable argsort: half the time of the quicksort np.unique runs, as
+    # the keys of a depth image's rows come in long sorted runs. Stable, so bincount below still adds each
+    # voxel's points in their original order: the same sums bit for bit.
+    order = np.argsort(keys, kind="stable")
+    sorted_keys = keys[order]
+    first = np.empty(len(keys), bool)
+    first[:1] = True
+    np.not_equal(sorted_keys[1:], sorted_keys[:-1], out=first[1:])
+    voxel_of = np.cumsum(first) - 1
+    counts = np.bincount(voxel_of)
+    sums = np.stack([np.bincount(voxel_of, weights=points[order, k], minlength=len(counts)) for k in range(3)],
+                    axis=1)
+    flag_sum = np.bincount(voxel_of, weights=flags[order].astype(np.float64), minlength=len(counts))
     return sums / counts[:, None], flag_sum / counts >= 0.5
 
 
