@@ -343,8 +343,9 @@ def _frame_pairs(
 
     The frame of angle θ has y = cos θ·ref + sin θ·other and z = x × y = cos θ·other − sin θ·ref (see
     :func:`_frames`; ``ref``, ``other`` (K, 3) per approach), so a pair's coordinates under every angle come
-    from two dot products. Returns ``(x, y, z, frame, good)`` (m,) each; ``good``: the normal lies within
-    the friction cone of the closing axis (None without normals)."""
+    from two dot products. Returns ``(x, y, z, frame, good)``: (m,) each but ``good``, a function giving for
+    pair indices ``i`` whether their normals lie within the friction cone of the closing axis (None
+    without normals)."""
     K = len(approaches)
     # One product gives every neighbour's coordinates along each approach and its angle-0 y and z axes.
     proj = (P @ np.concatenate([approaches, ref, other]).T).T  # (3K, n)
@@ -363,14 +364,19 @@ def _frame_pairs(
     keep = np.abs(z_all) <= np.where(x_pair > x_front, z_front, z_max)
     if alive is not None:
         keep &= alive.reshape(K, A)[ki].T
-    angle, e = np.nonzero(keep)
-    frame = ki[e] * A + angle
-    x, y, z = x_pair[e], p_ref[e] * cos[angle] + p_other[e] * sin[angle], z_all[angle, e]
+    # Masks of (A, m) arrays rather than gathers by index: the same pairs in the same (angle-major) order.
+    frame = (ki * A + np.arange(A)[:, None])[keep]
+    x, z = np.broadcast_to(x_pair, keep.shape)[keep], z_all[keep]
+    y = (p_ref * cos[:, None] + p_other * sin[:, None])[keep]
     good = None
     if N is not None:
         n_proj = (N @ np.concatenate([ref, other]).T).T  # (2K, n)
-        n_ref, n_other = n_proj[:K][ki, pi], n_proj[K:][ki, pi]
-        good = cos_friction < np.abs(n_ref[e] * cos[angle] + n_other[e] * sin[angle])
+
+        def good(i: np.ndarray) -> np.ndarray:
+            # Only for the pairs the score reads, a fraction of them.
+            a, e = np.divmod(np.flatnonzero(keep)[i], keep.shape[1])
+            k, n = ki[e], pi[e]
+            return cos_friction < np.abs(n_proj[k, n] * cos[a] + n_proj[K + k, n] * sin[a])
     return x, y, z, frame, good
 
 
@@ -516,7 +522,7 @@ def _evaluate_seed(
     ycs = yj - cf[j]
     span = y_hi - y_lo
     band = 0.25 * span + 0.004
-    gj = np.broadcast_to(good[s], inside.shape)[inside][keep]
+    gj = good(np.broadcast_to(s, inside.shape)[inside][keep])
     sides = []
     for jaw in (ycs <= -span[j] / 2 + band[j], ycs >= span[j] / 2 - band[j]):
         n_jaw = np.bincount(j[jaw], minlength=len(chosen))
