@@ -237,3 +237,24 @@ def test_the_column_helpers_match_numpy_s_reductions():
     assert np.array_equal(_column_min(a), a.min(axis=0)) and np.array_equal(_column_max(a), a.max(axis=0))
     lo, hi = (-0.5, -1.0, 0.0), np.array([0.5, 1.0, 2.0])
     assert np.array_equal(_in_box(a, lo, hi), np.all((a >= lo) & (a <= hi), axis=1))
+
+
+def test_the_voxel_grid_and_floor_division_helpers_match_numpy_bit_for_bit():
+    from pipeline.candidates import _floor_divide, _voxel_downsample
+
+    rng = np.random.default_rng(3)
+    pts = _plane_with_clutter(4)
+    pts = np.concatenate([pts, pts[::7] + 1e-4])  # several points per voxel, out of order
+    flags = rng.random(len(pts)) < 0.4
+    got_points, got_flags = _voxel_downsample(pts, flags, 0.004)
+    # The reference: np.unique's voxels (sorted keys), each point added in its original order.
+    ijk = np.floor((pts - pts.min(axis=0)) / 0.004).astype(np.int64)
+    dims = ijk.max(axis=0) + 1
+    _, inverse, counts = np.unique((ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2], return_inverse=True,
+                                   return_counts=True)
+    sums = np.stack([np.bincount(inverse, weights=pts[:, k]) for k in range(3)], axis=1)
+    assert np.array_equal(got_points, sums / counts[:, None])
+    assert np.array_equal(got_flags, np.bincount(inverse, weights=flags.astype(float)) / counts >= 0.5)
+    edges = np.arange(40) * 0.004
+    a = np.concatenate([rng.uniform(0.0, 0.15, 100000), edges, np.nextafter(edges, 1.0), np.nextafter(edges, -1.0)])
+    assert np.array_equal(_floor_divide(a, 0.004), a // 0.004)
