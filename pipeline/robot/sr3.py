@@ -166,7 +166,8 @@ def inverse_kinematics(
     Damped least squares on the analytic Jacobian, clamping every iterate into the joint limits, so the
     answer is never outside them. The seed (default :data:`HOME_Q`) is tried first; if it does not
     converge, ``restarts`` random configurations are run as one batch and the converged solution closest
-    to the seed (in joint space) wins.
+    to the seed (in joint space) wins; if none converges, the closest of :func:`ik_solutions`' within the
+    limits (so every pose :func:`reachable` passes gets an answer).
     """
     T_target = np.asarray(T_base_flange, dtype=np.float64)
     seed = HOME_Q if seed is None else np.clip(np.asarray(seed, dtype=np.float64), JOINT_LOWER, JOINT_UPPER)
@@ -179,7 +180,11 @@ def inverse_kinematics(
     seeds = gen.uniform(JOINT_LOWER, JOINT_UPPER, size=(restarts, 6))
     sols, _ = _solve_batch(T_target, seeds, max_iterations, position_tolerance, rotation_tolerance)
     if not sols.size:
-        return None
+        # None converged (a pose near the edge of the workspace or of the limits): the closed form's.
+        _, sols = ik_solutions(T_target)
+        sols = sols[within_limits(sols)]
+        if not len(sols):
+            return None
     # Joint distance with the wrist weighted less: picking the closest solution mostly fixes the arm shape.
     return sols[np.argmin(np.abs(sols - seed) @ np.array([2.0, 2.0, 2.0, 1.0, 1.0, 1.0]))]
 
@@ -366,64 +371,23 @@ def ik_solutions(T_base_flange: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return idx[row[exact]], q[exact]
 
 
-_SCREEN_SEEDS = (np.array([0.0, -0.3, -2.4, 0.0, -0.5, 0.0]), np.array([0.0, 1.0, -1.2, 3.0, 0.9, 0.0]))
+def reachable(T_base_tcp: np.ndarray, T_flange_tcp: np.ndarray = T_FLANGE_TCP) -> np.ndarray:
+    """``(N,)`` bool: whether the SR3 reaches each of the TCP poses ``(N, 4, 4)`` within its joint limits.
 
-
-def reachable(T_base_tcp: np.ndarray, T_flange_tcp: np.ndarray = T_FLANGE_TCP, iterations: int = 60) -> np.ndarray:
-    """``(N,)`` bool: a quick screen of TCP poses ``(N, 4, 4)`` for an IK solution within the limits.
-
-    All poses are solved at once from two seeds each, turned toward the target (elbow high, and stretched
-    with the wrist flipped: the pair that found the most solutions of tool-down-ish poses over the table);
-    True means a solution was found (so the pose is reachable), False that none was found this quickly —
-    about 7 % of reachable poses over the table, which the full :func:`inverse_kinematics` would solve (of
-    the candidates' poses in 53 recorded screens, 282 of the 2 096 that :func:`ik_solutions` reaches).
-    Poses without a closed-form solution near the limits are answered without iterating.
+    True means :func:`ik_solutions` found a configuration within the limits that puts the tool exactly
+    there (so the pose is reachable); False that it found none (up to its sampling: 0.5 % of random
+    configurations' poses have theirs missed). The grasp candidates' screen: about 5 ms for 70 poses.
+    It replaces a DLS screen from two seeds (60 iterations), which called 282 of the 2 096 reachable poses
+    in 53 recorded screens unreachable and took 35 ms; :func:`inverse_kinematics` falls back to these
+    solutions where its own DLS finds none, so execution finds a configuration for every pose the screen
+    passes (the straight lines between them are not screened).
     """
     T = np.asarray(T_base_tcp, dtype=np.float64).reshape(-1, 4, 4) @ np.linalg.inv(T_flange_tcp)
-    n = len(T)
-    if n == 0:
-        return np.zeros(0, bool)
-    # A pose with no closed-form solution within the limits (widened by _SCREEN_MARGIN, as the solver stops
-    # within its tolerances) is out of reach: the DLS would only iterate it to the last step, and with it the
-    # batch. Only the others are solved.
-    i, q = ik_solutions(T)
-    maybe = np.zeros(n, bool)
-    maybe[i[within_limits(q, tol=_SCREEN_MARGIN)]] = True
-    solved = np.zeros(n, bool)
-    if maybe.any():
-        solved[maybe] = _dls_screen(T[maybe], iterations)
-    return solved
-
-
-# How far outside the joint limits a closed-form solution may lie for the DLS screen to still try its pose.
-_SCREEN_MARGIN = 0.01
-
-
-def _dls_screen(T: np.ndarray, iterations: int) -> np.ndarray:
-    """``(N,)`` bool: :func:`reachable`'s DLS from its two seeds for flange poses ``T`` (N, 4, 4)."""
-    n = len(T)
-    azimuth = np.arctan2(T[:, 1, 3], T[:, 0, 3])
-    seeds = np.concatenate([np.tile(_SCREEN_SEEDS[0], (n, 1)), np.tile(_SCREEN_SEEDS[1], (n, 1))])
-    seeds[:, 0] = np.tile(azimuth, 2)
-    # Rows (seed · n + pose) still iterating, and their state: only the poses no seed has solved yet
-    # iterate, as the out-of-reach few would otherwise keep the whole batch iterating to the last step.
-    pose = np.tile(np.arange(n), 2)
-    targets = np.concatenate([T, T])
-    q = seeds
-    R, p = _chain(q)
-    err = _pose_error(targets, R[:, 5], p[:, 5])
-    solved = np.zeros(n, bool)
-    for step in range(iterations + 1):
-        solved[pose[_within_tolerance(err, 2e-4, 2e-3) & within_limits(q)]] = True
-        live = ~solved[pose]
-        if step == iterations or not live.any():
-            break
-        if not live.all():
-            pose, targets, q, R, p, err = pose[live], targets[live], q[live], R[live], p[live], err[live]
-        q = _dls_iterate(q, _chain_jacobian(R, p), err)
-        R, p = _chain(q)
-        err = _pose_error(targets, R[:, 5], p[:, 5])
-    return solved
+    ok = np.zeros(len(T), bool)
+    if len(T):
+        i, q = ik_solutions(T)
+        ok[i[within_limits(q)]] = True
+    return ok
 
 
 def flange_pose_for_tcp(T_base_tcp: np.ndarray, T_flange_tcp: np.ndarray = T_FLANGE_TCP) -> np.ndarray:

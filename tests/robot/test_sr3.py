@@ -172,14 +172,19 @@ def _poses_over_the_table(n: int, seed: int) -> np.ndarray:
     return T
 
 
-def test_the_reach_screen_rejects_without_iterating_only_poses_the_dls_never_solves():
-    T = _poses_over_the_table(600, 8)
-    F = T @ np.linalg.inv(sr3.T_FLANGE_TCP)
-    dls = sr3._dls_screen(F, 60)
+def test_the_reach_screen_passes_every_pose_a_dls_solves_and_inverse_kinematics_plans_what_it_passes():
+    T = _poses_over_the_table(300, 8)
     screen = sr3.reachable(T)
-    pose, q = sr3.ik_solutions(F)
-    tried = np.zeros(len(T), bool)
-    tried[pose[sr3.within_limits(q, tol=sr3._SCREEN_MARGIN)]] = True
-    assert 0.2 < dls.mean() < 0.8 and (~tried).sum() > 100  # both kinds of pose are there
-    assert not (dls & ~tried).any()  # the closed form never rules out what the DLS solves
-    assert np.array_equal(screen, dls)
+    F = T @ np.linalg.inv(sr3.T_FLANGE_TCP)
+    # The former screen: 60 DLS steps from two seeds turned toward the target.
+    seeds = np.array([[0.0, -0.3, -2.4, 0.0, -0.5, 0.0], [0.0, 1.0, -1.2, 3.0, 0.9, 0.0]])
+    dls = np.zeros(len(T), bool)
+    for k in range(len(T)):
+        seeds[:, 0] = np.arctan2(F[k, 1, 3], F[k, 0, 3])
+        dls[k] = sr3._solve_batch(F[k], seeds, 60, 2e-4, 2e-3, enough=1)[0].size > 0
+    assert 0.2 < dls.mean() < 0.8 and 0.2 < screen.mean() < 0.8  # both kinds of pose are there
+    assert not (dls & ~screen).any()
+    for k in np.flatnonzero(screen)[::4]:
+        q = sr3.inverse_kinematics(F[k], sr3.HOME_Q, restarts=8)
+        assert q is not None and sr3.within_limits(q, tol=0.0)
+        np.testing.assert_allclose(sr3.forward_kinematics(q)[:3, 3], F[k, :3, 3], atol=2e-4)
