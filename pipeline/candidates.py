@@ -18,7 +18,7 @@ GraspNet/GPD-style geometric sampling on the single-view cloud (ten Pas et al., 
    must be empty, and the camera must not see the fingertips as behind the observed surface;
 7. score = weighted antipodal alignment, point support, finger coverage, approach verticality,
    width margin (and the attention weight); greedy NMS (3 cm, 30°); with ``T_base_cam``, only grasps
-   whose pose and pre-grasp the SR3 reaches (a batched IK screen); the best ``max_candidates``.
+   whose pose, pre-grasp and lift the SR3 reaches (closed-form IK); the best ``max_candidates``.
 
 Grasps come back in the camera frame, GraspNet convention (pipeline.grasp), sorted by score.
 """
@@ -67,10 +67,12 @@ class CandidateConfig:
     approach_clearance: float = 0.10
     # Above the *estimated* table plane; a little more than execution's 2 mm above the true table.
     table_clearance: float = 0.005
-    # With T_base_cam: keep only grasps whose pose and pre-grasp (approach_clearance back) the SR3 reaches,
-    # screening up to reach_pool × max_candidates of the NMS survivors, best first.
+    # With T_base_cam: keep only grasps whose pose, pre-grasp (approach_clearance back) and lift (reach_lift
+    # straight up, execution's lift height) the SR3 reaches, screening up to reach_pool × max_candidates of
+    # the NMS survivors, best first.
     check_reach: bool = True
     reach_pool: int = 2
+    reach_lift: float = 0.15
     # Fingertips seen from the camera must not lie behind the observed surface by more than this: a single
     # view does not show an object's back, and a jaw "behind" the front face may be inside the object.
     occlusion_tolerance: float = 0.006
@@ -578,17 +580,21 @@ def _visible_fingertips(t: np.ndarray, R: np.ndarray, w: np.ndarray, d: np.ndarr
     return ~hidden.any(axis=1)
 
 
-def _reachable(t: np.ndarray, R: np.ndarray, depth: np.ndarray, T_base_cam: np.ndarray, back: float) -> np.ndarray:
-    """``(N,)`` bool: the SR3 reaches the tool pose of each camera-frame grasp and its pre-grasp."""
+def _reachable(t: np.ndarray, R: np.ndarray, depth: np.ndarray, T_base_cam: np.ndarray, back: float,
+               lift: float) -> np.ndarray:
+    """``(N,)`` bool: the SR3 reaches the tool pose of each camera-frame grasp, its pre-grasp (``back`` along
+    the approach) and its lift (``lift`` up in the base frame)."""
     from pipeline.robot import sr3
 
     n = len(t)
-    T = np.tile(np.eye(4), (2 * n, 1, 1))
+    T = np.tile(np.eye(4), (3 * n, 1, 1))
     R_tool = R @ GRASPNET_TO_TOOL
     tips = t + depth[:, None] * R[:, :, 0]
-    T[:, :3, :3] = np.concatenate([R_tool, R_tool])
-    T[:, :3, 3] = np.concatenate([tips, tips - back * R[:, :, 0]])
-    return sr3.reachable(T_base_cam @ T).reshape(2, n).all(axis=0)
+    T[:, :3, :3] = np.concatenate([R_tool, R_tool, R_tool])
+    T[:, :3, 3] = np.concatenate([tips, tips - back * R[:, :, 0], tips])
+    T = T_base_cam @ T
+    T[2 * n :, 2, 3] += lift
+    return sr3.reachable(T).reshape(3, n).all(axis=0)
 
 
 def _nms_indices(t: np.ndarray, R: np.ndarray, score: np.ndarray, distance: float, angle_deg: float) -> np.ndarray:
@@ -697,7 +703,8 @@ def candidates_from_cloud(
         chosen = pool[:0]
         for part in (pool[:m], pool[m:]):
             if len(part) and len(chosen) < m:
-                ok = _reachable(t[part], R[part], grasp_depth[part], cloud.T_base_cam, cfg.approach_clearance)
+                ok = _reachable(t[part], R[part], grasp_depth[part], cloud.T_base_cam, cfg.approach_clearance,
+                                cfg.reach_lift)
                 chosen = np.concatenate([chosen, part[ok]])
     chosen = chosen[: cfg.max_candidates]
     return [Grasp(t=t[i], R=R[i], width=float(width[i]), depth=float(grasp_depth[i]), score=float(score[i]),

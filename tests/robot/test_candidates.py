@@ -89,7 +89,7 @@ def test_the_reach_screen_keeps_the_best_reachable_and_screens_the_rest_only_whe
     out_of_reach = {tuple(pool[i].t) for i in rejected}
     screened = []
 
-    def reachable(t, R, depth, T_base_cam, back):
+    def reachable(t, R, depth, T_base_cam, back, lift):
         screened.append(len(t))
         return np.array([tuple(ti) not in out_of_reach for ti in t])
 
@@ -258,3 +258,23 @@ def test_the_voxel_grid_and_floor_division_helpers_match_numpy_bit_for_bit():
     edges = np.arange(40) * 0.004
     a = np.concatenate([rng.uniform(0.0, 0.15, 100000), edges, np.nextafter(edges, 1.0), np.nextafter(edges, -1.0)])
     assert np.array_equal(_floor_divide(a, 0.004), a // 0.004)
+
+
+def test_the_reach_screen_asks_for_the_grasp_its_pre_grasp_and_its_lift():
+    from pipeline.candidates import _reachable
+    from pipeline.grasp import GRASPNET_TO_TOOL
+    from pipeline.robot import sr3
+
+    # Approaching along the base's x axis (camera = base frame), fingertips 60 cm up: the pre-grasp lies
+    # toward the base, the lift higher and as far out, so near the edge of the reach only the lift is out.
+    x = np.linspace(0.3, 0.8, 51)
+    t = np.stack([x, np.zeros_like(x), np.full_like(x, 0.60)], axis=1)
+    Rs, depth = np.repeat(np.eye(3)[None], len(x), axis=0), np.zeros(len(x))
+    with_lift = _reachable(t, Rs, depth, np.eye(4), 0.10, 0.15)
+    without = _reachable(t, Rs, depth, np.eye(4), 0.10, 0.0)
+    assert with_lift.any() and not (with_lift & ~without).any() and (without & ~with_lift).any()
+    T = np.tile(np.eye(4), (len(x), 1, 1))
+    T[:, :3, :3], T[:, :3, 3] = GRASPNET_TO_TOOL, t
+    lifted = T.copy()
+    lifted[:, 2, 3] += 0.15
+    assert np.array_equal(with_lift, without & sr3.reachable(lifted))
