@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from membank.camera import depth_to_points
+from membank.camera import depth_to_points, valid_depth_mask
 from pipeline.grasp import GRASPNET_TO_TOOL, Grasp, gaussian_attention, grasps_from_array, orientation_distance
 from pipeline.observation import Observation
 from pipeline.robot.gripper_geometry import WHEELTEC_120, GripperGeometry
@@ -119,17 +119,41 @@ def _column_max(a: np.ndarray) -> np.ndarray:
 
 def _in_box(a: np.ndarray, lower, upper) -> np.ndarray:
     """``(n,)`` whether each row of ``a`` (n, 3) lies within ``lower`` ≤ row ≤ ``upper`` ((3,) each)."""
-    ok = (a[:, 0] >= lower[0]) & (a[:, 0] <= upper[0])
+    return _columns_in_box([a[:, k] for k in range(3)], lower, upper)
+
+
+def _columns_in_box(columns, lower, upper) -> np.ndarray:
+    """:func:`_in_box` of the points whose coordinates are ``columns`` (three (n,) arrays)."""
+    ok = (columns[0] >= lower[0]) & (columns[0] <= upper[0])
     for k in (1, 2):
-        ok &= (a[:, k] >= lower[k]) & (a[:, k] <= upper[k])
+        ok &= (columns[k] >= lower[k]) & (columns[k] <= upper[k])
     return ok
+
+
+def _depth_points(depth: np.ndarray, intrinsics) -> np.ndarray:
+    """``depth_to_points(depth, intrinsics, organised=True)`` bit for bit, without its per-pixel grids of
+    pixel coordinates: each column's ``(u − cx) / fx`` and each row's ``(v − cy) / fy`` computed once."""
+    d = np.asarray(depth, dtype=np.float64)
+    if d.shape != (intrinsics.height, intrinsics.width):
+        return depth_to_points(d, intrinsics, organised=True)  # its error
+    z = np.where(valid_depth_mask(d), d, np.nan)
+    out = np.empty(d.shape + (3,))
+    out[..., 0] = (np.arange(d.shape[1], dtype=np.float64) - intrinsics.cx) / intrinsics.fx * z
+    out[..., 1] = ((np.arange(d.shape[0], dtype=np.float64) - intrinsics.cy) / intrinsics.fy)[:, None] * z
+    out[..., 2] = z
+    return out
 
 
 def _voxel_downsample(points: np.ndarray, flags: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray]:
     """Mean point per voxel; a voxel is flagged when most of its points are."""
-    ijk = np.floor((points - _column_min(points)) / voxel).astype(np.int64)
-    dims = _column_max(ijk) + 1
-    keys = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
+    return _voxel_columns([points[:, k] for k in range(3)], flags, voxel)
+
+
+def _voxel_columns(columns, flags: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_voxel_downsample` of the points whose coordinates are ``columns`` (three (n,) arrays): a column
+    at a time, as numpy broadcasts an (n, 3) array against a (3,) one many times slower."""
+    i, j, k = (np.floor((c - c.min()) / voxel).astype(np.int64) for c in columns)
+    keys = (i * (int(j.max()) + 1) + j) * (int(k.max()) + 1) + k
     # np.unique's (return_inverse) from a stable argsort: half the time of the quicksort np.unique runs, as
     # the keys of a depth image's rows come in long sorted runs. Stable, so bincount below still adds each
     # voxel's points in their original order: the same sums bit for bit.
@@ -140,7 +164,7 @@ def _voxel_downsample(points: np.ndarray, flags: np.ndarray, voxel: float) -> tu
     np.not_equal(sorted_keys[1:], sorted_keys[:-1], out=first[1:])
     voxel_of = np.cumsum(first) - 1
     counts = np.bincount(voxel_of)
-    sums = np.stack([np.bincount(voxel_of, weights=points[order, k], minlength=len(counts)) for k in range(3)],
+    sums = np.stack([np.bincount(voxel_of, weights=np.take(c, order), minlength=len(counts)) for c in columns],
                     axis=1)
     flag_sum = np.bincount(voxel_of, weights=flags[order].astype(np.float64), minlength=len(counts))
     return sums / counts[:, None], flag_sum / counts >= 0.5
@@ -175,15 +199,18 @@ def build_scene_cloud(
 
     idx = np.flatnonzero(keep)
     on_target = in_workspace(pts, idx[flags[idx]]) if target_mask is not None else []
+    # The kept points a coordinate at a time (see _voxel_columns).
+    columns = [np.take(pts[:, k], idx) for k in range(3)]
     if len(on_target):
         # Only what the hand can meet around the target matters (and a patch of table for the plane fit).
         lo, hi = _column_min(pts[on_target]), _column_max(pts[on_target])
         reach = cfg.gripper.max_width + cfg.gripper.finger_length + cfg.gripper.palm_thickness + cfg.approach_clearance
-        idx = idx[_in_box(pts[idx], lo - reach, hi + reach)]
+        box = _columns_in_box(columns, lo - reach, hi + reach)
+        idx, columns = idx[box], [c[box] for c in columns]
     if len(idx) < 3:
         raise ValueError("no depth points left in the workspace to sample grasps from")
     # Downsampled first: the workspace test then runs on a few voxel centres, not on every pixel.
-    pts, flags = _voxel_downsample(pts[idx], flags[idx], cfg.voxel_size)
+    pts, flags = _voxel_columns(columns, flags[idx], cfg.voxel_size)
     kept = in_workspace(pts, np.arange(len(pts)))
     pts, flags = pts[kept], flags[kept]
     if len(pts) < 3:
@@ -737,7 +764,7 @@ def generate_candidates(
     """
     cfg = config or CandidateConfig()
     t0 = time.perf_counter()
-    points = depth_to_points(observation.depth, observation.intrinsics, organised=True)
+    points = _depth_points(observation.depth, observation.intrinsics)
     mask = None
     if object_mask is not None:
         mask = np.asarray(object_mask, bool)
