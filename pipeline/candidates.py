@@ -697,11 +697,13 @@ def candidates_from_cloud(
     found = []
     shared = _approach_directions(cloud.up, cfg)
     shared_frames = _frames(shared, cfg.num_angles).reshape(len(shared), cfg.num_angles, 3, 3)
-    for s, nbr, normal in zip(seeds, seed_nbr, seed_normals, strict=True):
+    # Every seed's frames against its normal at once (row by row the same numbers as one at a time).
+    normal_frames = _frames(-seed_normals, cfg.num_angles).reshape(len(seeds), cfg.num_angles, 3, 3)
+    for s, nbr, normal, own in zip(seeds, seed_nbr, seed_normals, normal_frames, strict=True):
         approaches, rotations = shared, shared_frames
         if _normal_approach(cloud.up, normal, cfg):
             approaches = np.concatenate([shared, -normal[None]])
-            rotations = np.concatenate([shared_frames, _frames(approaches[-1:], cfg.num_angles)[None]])
+            rotations = np.concatenate([shared_frames, own[None]])
         seed_grasps = _evaluate_seed(points, normals, nbr, far_points, far_tree, cloud.points[s], cloud.up,
                                      cloud.plane_offset, cfg, approaches, rotations, cos_friction)
         if seed_grasps is not None:
