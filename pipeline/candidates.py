@@ -492,9 +492,11 @@ def _evaluate_seed(
     empty = hits == 0
     start = np.concatenate([np.ones((FD, 1), bool), empty[:, 1:] != empty[:, :-1]], axis=-1)
     run = np.cumsum(start, axis=-1)
-    run_len = np.zeros((FD, nb + 1), int)
-    np.add.at(run_len, (np.arange(FD)[:, None], run), 1)
-    sep = empty & (np.take_along_axis(run_len, run, axis=-1) >= gap_bins)
+    # Each bin's run length: counts per (frame × depth, run) by bincount on flat indices, read back at them
+    # (np.add.at's and np.take_along_axis's 2-D indices are several times slower).
+    run_at = np.arange(FD)[:, None] * (nb + 1) + run
+    run_len = np.bincount(run_at.reshape(-1), minlength=FD * (nb + 1))
+    sep = empty & (run_len[run_at] >= gap_bins)
     bins = np.arange(nb)
     left = np.where(sep & (bins < centre_bin), bins, -1).max(axis=-1)
     right = np.where(sep & (bins > centre_bin), bins, nb).min(axis=-1)
