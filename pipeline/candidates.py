@@ -405,18 +405,20 @@ def _frame_pairs(
     keep = np.abs(z_all) <= np.where(x_pair > x_front, z_front, z_max)
     if alive is not None:
         keep &= alive.reshape(K, A)[ki].T
-    # Masks of (A, m) arrays rather than gathers by index: the same pairs in the same (angle-major) order.
-    frame = (ki * A + np.arange(A)[:, None])[keep]
-    x, z = np.broadcast_to(x_pair, keep.shape)[keep], z_all[keep]
-    y = (p_ref * cos[:, None] + p_other * sin[:, None])[keep]
+    # The kept (angle, pair) from flat indices: np.nonzero of a 2-D mask, or masking a broadcast array, is
+    # several times slower. Angle-major order.
+    flat = np.flatnonzero(keep)
+    angle, e = np.divmod(flat, keep.shape[1])
+    frame = ki[e] * A + angle
+    x, z = x_pair[e], z_all.reshape(-1)[flat]
+    y = p_ref[e] * cos[angle] + p_other[e] * sin[angle]
     good = None
     if N is not None:
         n_proj = (N @ np.concatenate([ref, other]).T).T  # (2K, n)
 
         def good(i: np.ndarray) -> np.ndarray:
             # Only for the pairs the score reads, a fraction of them.
-            a, e = np.divmod(np.flatnonzero(keep)[i], keep.shape[1])
-            k, n = ki[e], pi[e]
+            a, k, n = angle[i], ki[e[i]], pi[e[i]]
             return cos_friction < np.abs(n_proj[k, n] * cos[a] + n_proj[K + k, n] * sin[a])
     return x, y, z, frame, good
 
