@@ -503,7 +503,10 @@ def _evaluate_seed(
     left = np.where(sep & (bins < centre_bin), bins, -1).max(axis=-1)
     right = np.where(sep & (bins > centre_bin), bins, nb).min(axis=-1)
     inside = slab & (b > left[fd]) & (b < right[fd])
-    in_fd, in_y = fd[inside], np.broadcast_to(ys_, inside.shape)[inside]
+    # Flat indices again (see _frame_pairs): the inside (depth, e) and each one's e.
+    at = np.flatnonzero(inside)
+    in_e = at % inside.shape[1]
+    in_fd, in_y = fd.reshape(-1)[at], ys_[in_e]
     count = np.bincount(in_fd, minlength=FD)
     y_lo = _segment_min(in_y, in_fd, FD, np.inf)
     y_hi = -_segment_min(-in_y, in_fd, FD, np.inf)
@@ -567,13 +570,13 @@ def _evaluate_seed(
     ycs = yj - cf[j]
     span = y_hi - y_lo
     band = 0.25 * span + 0.004
-    gj = good(np.broadcast_to(s, inside.shape)[inside][keep])
+    gj = good(s[in_e[keep]])
     sides = []
     for jaw in (ycs <= -span[j] / 2 + band[j], ycs >= span[j] / 2 - band[j]):
         n_jaw = np.bincount(j[jaw], minlength=len(chosen))
         sides.append(np.bincount(j[jaw & gj], minlength=len(chosen)) / np.maximum(n_jaw, 1))
     antipodal = (np.maximum(*sides) + 0.5 * np.minimum(*sides)) / 1.5
-    x_min = _segment_min(np.broadcast_to(xs_, inside.shape)[inside][keep], j, len(chosen), np.inf)
+    x_min = _segment_min(xs_[in_e[keep]], j, len(chosen), np.inf)
     d_chosen = depth_list[di]
     width = width[chosen]
     terms = {
