@@ -102,7 +102,13 @@ def depth_to_points(depth: np.ndarray, intrinsics: Intrinsics, organised: bool =
     if d.shape != (intrinsics.height, intrinsics.width):
         raise ValueError(f"depth is {d.shape[::-1]} (W, H) but intrinsics are for {intrinsics.size}")
     valid = valid_depth_mask(d)
-    points = intrinsics.deproject(intrinsics.pixel_grid(), np.where(valid, d, np.nan))
+    z = np.where(valid, d, np.nan)
+    # Intrinsics.deproject's arithmetic, with (u − cx) / fx once per column and (v − cy) / fy once per row
+    # instead of per pixel: the same numbers, without building the image's pixel grid.
+    points = np.empty(d.shape + (3,))
+    points[..., 0] = (np.arange(d.shape[1], dtype=np.float64) - intrinsics.cx) / intrinsics.fx * z
+    points[..., 1] = ((np.arange(d.shape[0], dtype=np.float64) - intrinsics.cy) / intrinsics.fy)[:, None] * z
+    points[..., 2] = z
     return points if organised else points[valid]
 
 

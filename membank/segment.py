@@ -42,8 +42,8 @@ def _plane_depth(depth: np.ndarray, valid: np.ndarray, fit: np.ndarray, iteratio
     finalists = np.sort(np.argsort(-support, kind="stable")[:_FINALISTS])
     inliers = (np.abs(A @ coefs[finalists].T - inv[:, None]) < tol).sum(axis=0)
     best = coefs[finalists[int(np.argmax(inliers))]]
-    vv, uu = np.mgrid[0:h, 0:w]
-    return 1.0 / np.maximum(best[0] * uu + best[1] * vv + best[2], 1e-9)
+    # By broadcasting a row of u and a column of v: per pixel the same sums, without (H, W) coordinate grids.
+    return 1.0 / np.maximum(best[0] * np.arange(w)[None, :] + best[1] * np.arange(h)[:, None] + best[2], 1e-9)
 
 
 def mask_in_front_of_plane(depth: np.ndarray, seed: np.ndarray | None = None,

@@ -55,6 +55,16 @@ def test_depth_to_points_organised_and_flat():
         depth_to_points(np.ones((4, 3)), small)
 
 
+def test_depth_to_points_is_deproject_of_every_pixel_bit_for_bit():
+    depth = np.random.default_rng(3).uniform(0.3, 4.0, (K.height, K.width))
+    depth[::7, ::5] = 0.0
+    depth[3, :40] = np.nan
+    valid = np.isfinite(depth) & (depth > 0)
+    expected = K.deproject(K.pixel_grid(), np.where(valid, depth, np.nan))
+    assert np.array_equal(depth_to_points(depth, K), expected, equal_nan=True)
+    assert np.array_equal(depth_to_points(depth, K, organised=False), expected[valid])
+
+
 def test_millimetre_conversion_round_trip():
     mm = np.array([[0, 1, 65535], [500, 1234, 7]], dtype=np.uint16)
     np.testing.assert_array_equal(depth_to_millimetres(depth_from_millimetres(mm)), mm)
