@@ -18,6 +18,16 @@ _RANKING_SAMPLE = 2048
 _FINALISTS = 8
 
 
+def _within_tolerance(A: np.ndarray, coefs: np.ndarray, inv: np.ndarray, tol: float) -> np.ndarray:
+    """``(k,)`` how many of the ``(n, 3)`` rows ``A`` each of the ``(k, 3)`` planes predicts within ``tol`` of
+    ``inv`` ``(n,)``: one residual array, updated in place (the temporaries of ``abs(A @ c.T − inv) < tol``
+    took four times as long)."""
+    residual = A @ coefs.T
+    residual -= inv[:, None]
+    np.abs(residual, out=residual)
+    return np.count_nonzero(residual < tol, axis=0)
+
+
 def _plane_depth(depth: np.ndarray, valid: np.ndarray, fit: np.ndarray, iterations: int) -> np.ndarray | None:
     """``(H, W)`` depth of the plane RANSAC-fitted to the inverse depth of the ``fit`` pixels, or None."""
     h, w = depth.shape
@@ -38,9 +48,9 @@ def _plane_depth(depth: np.ndarray, valid: np.ndarray, fit: np.ndarray, iteratio
     tol = np.median(inv) * 0.004  # ~4 mm at 1 m in inverse depth
     # Ranked on a fixed sample first; the few best are then counted on every pixel.
     sample = rng.choice(len(u), _RANKING_SAMPLE, replace=False) if len(u) > _RANKING_SAMPLE else slice(None)
-    support = (np.abs(A[sample] @ coefs.T - inv[sample, None]) < tol).sum(axis=0)
+    support = _within_tolerance(A[sample], coefs, inv[sample], tol)
     finalists = np.sort(np.argsort(-support, kind="stable")[:_FINALISTS])
-    inliers = (np.abs(A @ coefs[finalists].T - inv[:, None]) < tol).sum(axis=0)
+    inliers = _within_tolerance(A, coefs[finalists], inv, tol)
     best = coefs[finalists[int(np.argmax(inliers))]]
     # By broadcasting a row of u and a column of v: per pixel the same sums, without (H, W) coordinate grids.
     return 1.0 / np.maximum(best[0] * np.arange(w)[None, :] + best[1] * np.arange(h)[:, None] + best[2], 1e-9)
