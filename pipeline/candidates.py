@@ -197,16 +197,18 @@ def build_scene_cloud(
         ok = _in_box(base, cfg.workspace_lower, cfg.workspace_upper)
         return idx[ok & (np.hypot(base[:, 0], base[:, 1]) > cfg.robot_base_radius)]
 
-    idx = np.flatnonzero(keep)
-    on_target = in_workspace(pts, idx[flags[idx]]) if target_mask is not None else []
-    # The kept points a coordinate at a time (see _voxel_columns).
-    columns = [np.take(pts[:, k], idx) for k in range(3)]
+    on_target = in_workspace(pts, np.flatnonzero(keep & flags)) if target_mask is not None else []
     if len(on_target):
         # Only what the hand can meet around the target matters (and a patch of table for the plane fit).
+        # Tested on every pixel before the kept ones are gathered: a few comparisons cost less than
+        # gathering all of them and masking again.
         lo, hi = _column_min(pts[on_target]), _column_max(pts[on_target])
         reach = cfg.gripper.max_width + cfg.gripper.finger_length + cfg.gripper.palm_thickness + cfg.approach_clearance
-        box = _columns_in_box(columns, lo - reach, hi + reach)
-        idx, columns = idx[box], [c[box] for c in columns]
+        with np.errstate(invalid="ignore"):
+            keep &= _columns_in_box([pts[:, k] for k in range(3)], lo - reach, hi + reach)
+    idx = np.flatnonzero(keep)
+    # The kept points a coordinate at a time (see _voxel_columns).
+    columns = [np.take(pts[:, k], idx) for k in range(3)]
     if len(idx) < 3:
         raise ValueError("no depth points left in the workspace to sample grasps from")
     # Downsampled first: the workspace test then runs on a few voxel centres, not on every pixel.
