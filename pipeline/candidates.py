@@ -710,8 +710,11 @@ def candidates_from_cloud(
     seeds = rng.choice(eligible, size=n, replace=False, p=weights / weights.sum())
     obstacle = np.flatnonzero(~cloud.table)
     points = cloud.points[obstacle]
+    # Both trees below are built for a few queries: the cheap build (about half the time of a balanced one).
+    # The neighbours' order is the tree's, which no check depends on (counts, minima and maxima only).
+    seed_tree = cKDTree(points, balanced_tree=False, compact_nodes=False)
     seed_nbr = [np.asarray(n, dtype=int) for n in
-                cKDTree(points).query_ball_point(cloud.points[seeds], _hand_extent(cfg)[2], return_sorted=False)]
+                seed_tree.query_ball_point(cloud.points[seeds], _hand_extent(cfg)[2], return_sorted=False)]
     # Normals only of the points the checks read them from (the seeds are among their own neighbours),
     # each from its neighbourhood in the whole cloud, table included.
     used = np.unique(np.concatenate(seed_nbr))
@@ -719,7 +722,7 @@ def candidates_from_cloud(
     normals[used] = estimate_normals(cloud.points, obstacle[used], cfg.normal_radius, _NORMAL_NEIGHBOURS)
     seed_normals = normals[np.searchsorted(obstacle, seeds)]
     far_points = _voxel_downsample(points, np.ones(len(points), bool), _FAR_VOXEL_FACTOR * cfg.voxel_size)[0]
-    far_tree = cKDTree(far_points)
+    far_tree = cKDTree(far_points, balanced_tree=False, compact_nodes=False)
     cos_friction = np.cos(np.radians(cfg.friction_deg))
     found = []
     shared = _approach_directions(cloud.up, cfg)
