@@ -138,8 +138,10 @@ def _depth_points(depth: np.ndarray, intrinsics) -> np.ndarray:
         return depth_to_points(d, intrinsics, organised=True)  # its error
     z = np.where(valid_depth_mask(d), d, np.nan)
     out = np.empty(d.shape + (3,))
-    out[..., 0] = (np.arange(d.shape[1], dtype=np.float64) - intrinsics.cx) / intrinsics.fx * z
-    out[..., 1] = ((np.arange(d.shape[0], dtype=np.float64) - intrinsics.cy) / intrinsics.fy)[:, None] * z
+    # Written in place: no image-sized temporaries to allocate (and fault in) and copy.
+    np.multiply((np.arange(d.shape[1], dtype=np.float64) - intrinsics.cx) / intrinsics.fx, z, out=out[..., 0])
+    np.multiply(((np.arange(d.shape[0], dtype=np.float64) - intrinsics.cy) / intrinsics.fy)[:, None], z,
+                out=out[..., 1])
     out[..., 2] = z
     return out
 
