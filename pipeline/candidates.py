@@ -647,7 +647,7 @@ def _nms_indices(t: np.ndarray, R: np.ndarray, score: np.ndarray, distance: floa
     R = R[order]
     # orientation_distance's twin (R @ FLIP_ABOUT_APPROACH, which negates columns 1 and 2 exactly) once for
     # all grasps, and its traces and angles inline: the same numbers, without the per-call matmul.
-    R_twin = R * FLIP_SIGNS
+    R_twin = R * _FLIP_SIGNS
     limit = np.radians(angle_deg)
     # One array per coordinate: the distances are then a few whole-array operations (see _column_min).
     x, y, z = (np.ascontiguousarray(t[order, k]) for k in range(3))
@@ -669,7 +669,7 @@ def _nms_indices(t: np.ndarray, R: np.ndarray, score: np.ndarray, distance: floa
     return order[np.asarray(kept, dtype=int)]
 
 
-FLIP_SIGNS = np.diag(FLIP_ABOUT_APPROACH)  # (3,): R @ FLIP_ABOUT_APPROACH == R * FLIP_SIGNS
+_FLIP_SIGNS = np.diag(FLIP_ABOUT_APPROACH)  # (3,): R @ FLIP_ABOUT_APPROACH == R * _FLIP_SIGNS
 
 
 def nms(grasps: list[Grasp], distance: float = 0.03, angle_deg: float = 30.0) -> list[Grasp]:
