@@ -104,10 +104,12 @@ def depth_to_points(depth: np.ndarray, intrinsics: Intrinsics, organised: bool =
     valid = valid_depth_mask(d)
     z = np.where(valid, d, np.nan)
     # Intrinsics.deproject's arithmetic, with (u − cx) / fx once per column and (v − cy) / fy once per row
-    # instead of per pixel: the same numbers, without building the image's pixel grid.
+    # instead of per pixel, written in place: the same numbers, without the image's pixel grid or
+    # image-sized temporaries.
     points = np.empty(d.shape + (3,))
-    points[..., 0] = (np.arange(d.shape[1], dtype=np.float64) - intrinsics.cx) / intrinsics.fx * z
-    points[..., 1] = ((np.arange(d.shape[0], dtype=np.float64) - intrinsics.cy) / intrinsics.fy)[:, None] * z
+    np.multiply((np.arange(d.shape[1], dtype=np.float64) - intrinsics.cx) / intrinsics.fx, z, out=points[..., 0])
+    np.multiply(((np.arange(d.shape[0], dtype=np.float64) - intrinsics.cy) / intrinsics.fy)[:, None], z,
+                out=points[..., 1])
     points[..., 2] = z
     return points if organised else points[valid]
 

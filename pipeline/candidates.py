@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from membank.camera import depth_to_points, valid_depth_mask
+from membank.camera import depth_to_points
 from pipeline.grasp import FLIP_ABOUT_APPROACH, GRASPNET_TO_TOOL, Grasp, gaussian_attention, grasps_from_array
 from pipeline.observation import Observation
 from pipeline.robot.gripper_geometry import WHEELTEC_120, GripperGeometry
@@ -128,22 +128,6 @@ def _columns_in_box(columns, lower, upper) -> np.ndarray:
     for k in (1, 2):
         ok &= (columns[k] >= lower[k]) & (columns[k] <= upper[k])
     return ok
-
-
-def _depth_points(depth: np.ndarray, intrinsics) -> np.ndarray:
-    """``depth_to_points(depth, intrinsics, organised=True)`` bit for bit, without its per-pixel grids of
-    pixel coordinates: each column's ``(u − cx) / fx`` and each row's ``(v − cy) / fy`` computed once."""
-    d = np.asarray(depth, dtype=np.float64)
-    if d.shape != (intrinsics.height, intrinsics.width):
-        return depth_to_points(d, intrinsics, organised=True)  # its error
-    z = np.where(valid_depth_mask(d), d, np.nan)
-    out = np.empty(d.shape + (3,))
-    # Written in place: no image-sized temporaries to allocate (and fault in) and copy.
-    np.multiply((np.arange(d.shape[1], dtype=np.float64) - intrinsics.cx) / intrinsics.fx, z, out=out[..., 0])
-    np.multiply(((np.arange(d.shape[0], dtype=np.float64) - intrinsics.cy) / intrinsics.fy)[:, None], z,
-                out=out[..., 1])
-    out[..., 2] = z
-    return out
 
 
 def _voxel_downsample(points: np.ndarray, flags: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray]:
@@ -798,7 +782,7 @@ def generate_candidates(
     """
     cfg = config or CandidateConfig()
     t0 = time.perf_counter()
-    points = _depth_points(observation.depth, observation.intrinsics)
+    points = depth_to_points(observation.depth, observation.intrinsics)
     mask = None
     if object_mask is not None:
         mask = np.asarray(object_mask, bool)

@@ -260,18 +260,6 @@ def test_the_voxel_grid_and_floor_division_helpers_match_numpy_bit_for_bit():
     assert np.array_equal(_floor_divide(a, 0.004), a // 0.004)
 
 
-def test_the_cloud_s_deprojection_is_depth_to_points_bit_for_bit():
-    from membank.camera import depth_to_points
-    from pipeline.candidates import _depth_points
-
-    depth = np.random.default_rng(4).uniform(0.3, 1.2, (CAMERA.height, CAMERA.width))
-    depth[::7, ::5] = 0.0
-    depth[3, :40] = np.nan
-    assert np.array_equal(_depth_points(depth, CAMERA), depth_to_points(depth, CAMERA), equal_nan=True)
-    with pytest.raises(ValueError, match="intrinsics"):
-        _depth_points(depth[:-1], CAMERA)
-
-
 def test_the_reach_screen_asks_for_the_grasp_its_pre_grasp_and_its_lift():
     from pipeline.candidates import _reachable
     from pipeline.grasp import GRASPNET_TO_TOOL
