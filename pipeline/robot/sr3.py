@@ -377,8 +377,8 @@ def reachable(T_base_tcp: np.ndarray, T_flange_tcp: np.ndarray = T_FLANGE_TCP) -
     True means :func:`ik_solutions` found a configuration within the limits that puts the tool exactly
     there (so the pose is reachable); False that it found none (up to its sampling: 0.5 % of random
     configurations' poses have theirs missed). The grasp candidates' screen: about 5 ms for 70 poses.
-    It replaces a DLS screen from two seeds (60 iterations), which called 282 of the 2 096 reachable poses
-    in 53 recorded screens unreachable and took 35 ms; :func:`inverse_kinematics` falls back to these
+    A DLS screen from two seeds (60 iterations) calls 282 of the 2 096 reachable poses of 53 recorded screens
+    unreachable and takes 35 ms. :func:`inverse_kinematics` falls back to these
     solutions where its own DLS finds none, so execution finds a configuration for every pose the screen
     passes (the straight lines between them are not screened).
     """
