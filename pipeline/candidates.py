@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from membank.camera import depth_to_points
-from pipeline.grasp import FLIP_ABOUT_APPROACH, GRASPNET_TO_TOOL, Grasp, gaussian_attention, grasps_from_array
+from pipeline.grasp import GRASPNET_TO_TOOL, Grasp, gaussian_attention, grasps_from_array, orientation_distance
 from pipeline.observation import Observation
 from pipeline.robot.gripper_geometry import WHEELTEC_120, GripperGeometry
 
@@ -629,9 +629,6 @@ def _nms_indices(t: np.ndarray, R: np.ndarray, score: np.ndarray, distance: floa
     """Indices kept by greedy NMS, best score first."""
     order = np.argsort(-score, kind="stable")
     R = R[order]
-    # orientation_distance's twin (R @ FLIP_ABOUT_APPROACH, which negates columns 1 and 2 exactly) once for
-    # all grasps, and its traces and angles inline: the same numbers, without the per-call matmul.
-    R_twin = R * _FLIP_SIGNS
     limit = np.radians(angle_deg)
     # One array per coordinate: the distances are then a few whole-array operations (see _column_min).
     x, y, z = (np.ascontiguousarray(t[order, k]) for k in range(3))
@@ -645,15 +642,8 @@ def _nms_indices(t: np.ndarray, R: np.ndarray, score: np.ndarray, distance: floa
         dx, dy, dz = x[rest] - x[i], y[rest] - y[i], z[rest] - z[i]
         near = rest[np.sqrt(dx * dx + dy * dy + dz * dz) < distance]
         if len(near):
-            trace = np.einsum("...ji,...ji->...", R[i], R[near])
-            twin = np.einsum("...ji,...ji->...", R[i], R_twin[near])
-            angle = np.minimum(np.arccos(np.clip((trace - 1.0) / 2.0, -1.0, 1.0)),
-                               np.arccos(np.clip((twin - 1.0) / 2.0, -1.0, 1.0)))
-            alive[near[angle < limit]] = False
+            alive[near[orientation_distance(R[i], R[near]) < limit]] = False
     return order[np.asarray(kept, dtype=int)]
-
-
-_FLIP_SIGNS = np.diag(FLIP_ABOUT_APPROACH)  # (3,): R @ FLIP_ABOUT_APPROACH == R * _FLIP_SIGNS
 
 
 def nms(grasps: list[Grasp], distance: float = 0.03, angle_deg: float = 30.0) -> list[Grasp]:

@@ -35,6 +35,8 @@ GRASPNET_TO_TOOL = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]]
 
 # 180° about the approach axis (x): the grasp's indistinguishable twin.
 FLIP_ABOUT_APPROACH = np.diag([1.0, -1.0, -1.0])
+# ``R @ FLIP_ABOUT_APPROACH`` as a column-sign product: the same numbers without a matrix product.
+_FLIP_SIGNS = np.diag(FLIP_ABOUT_APPROACH)
 
 
 @dataclass
@@ -136,7 +138,7 @@ def rotation_angle(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
 def orientation_distance(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
     """Angle (radians) between two grasp orientations, the 180° twin about the approach axis counted as equal."""
     Rb = np.asarray(Rb)
-    return np.minimum(rotation_angle(Ra, Rb), rotation_angle(Ra, Rb @ FLIP_ABOUT_APPROACH))
+    return np.minimum(rotation_angle(Ra, Rb), rotation_angle(Ra, Rb * _FLIP_SIGNS))
 
 
 def frobenius_deviation(R_h: np.ndarray, R: np.ndarray) -> np.ndarray:
