@@ -63,3 +63,12 @@ def test_bad_inputs():
         Grasp(t=[0, 0, 0], R=np.diag([1, 1, -1]), width=0.01)
     with pytest.raises(ValueError, match="17"):
         Grasp.from_graspnet_array(np.zeros(16))
+
+
+def test_orientation_distance_takes_the_twin_as_the_matrix_product_would():
+    from pipeline.grasp import FLIP_ABOUT_APPROACH, orientation_distance, rotation_angle
+
+    R = Rotation.random(20000, random_state=1).as_matrix()
+    A = Rotation.random(1, random_state=2).as_matrix()[0]
+    expected = np.minimum(rotation_angle(A, R), rotation_angle(A, R @ FLIP_ABOUT_APPROACH))
+    assert np.array_equal(orientation_distance(A, R), expected)
