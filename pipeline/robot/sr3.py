@@ -289,8 +289,8 @@ def ik_solutions(T_base_flange: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     each of the poses ``T_base_flange`` (N, 4, 4): ``(pose index (M,), q (M, 6))``, angles in [−π, π).
 
     Up to sampling: two solutions closer together than f's samples can be missed (the configuration a pose
-    came from, for 0.5 % of random configurations within the limits; no pose the DLS screen solves among
-    3 698 recorded candidate poses); every answer puts the flange on its pose to 1e-9."""
+    came from, for 0.5 % of random configurations within the limits; none of the 3 698 recorded candidate
+    poses that 60 DLS steps from two seeds solve); every answer puts the flange on its pose to 1e-9."""
     T = np.asarray(T_base_flange, dtype=np.float64).reshape(-1, 4, 4)
     none = np.zeros(0, int), np.zeros((0, 6))
     z = T[:, :3, 2]
