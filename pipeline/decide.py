@@ -44,7 +44,7 @@ import numpy as np
 from membank.camera import depth_to_points
 from pipeline.features import load_embedder, load_matcher
 from pipeline.features.base import ImageView
-from pipeline.grasp import DIRECT_WIDTH, Grasp, contact_point_3d, direct_grasp, select_grasp
+from pipeline.grasp import DIRECT_WIDTH, Grasp, contact_point_3d, direct_grasp, nearer_twin, selection_order
 from pipeline.observation import HandPose, Observation
 from pipeline.retrieval import ImageRanker, Memory
 from pipeline.rotation import hand_closing, hand_rotation
@@ -159,7 +159,8 @@ class Decision:
         contact_pixel, contact_point: C^T in image pixels ``(2,)`` and camera frame ``(3,)``.
         R_h: ``(3, 3)`` gripper orientation from the grasp gesture (the paper's mapping), or None.
         closing: ``(3,)`` the gesture's closing axis when the selection ranks by it, or None.
-        candidates: generator grasps (camera frame, best score first); ``chosen_index`` the one selected.
+        candidates: generator grasps (camera frame, best score first); ``chosen_index`` the one selected;
+            ``ranking`` all their indices in selection order (``chosen_index`` first).
         grasp: the chosen grasp (camera frame), or None when nothing could be proposed.
         timings: seconds per stage. backend: 'embedder/matcher' names actually used. notes: what was
             switched off or fell back, in words.
@@ -183,6 +184,7 @@ class Decision:
     closing: np.ndarray | None = None
     candidates: list[Grasp] = field(default_factory=list)
     chosen_index: int | None = None
+    ranking: list[int] = field(default_factory=list)
     grasp: Grasp | None = None
     timings: dict[str, float] = field(default_factory=dict)
     backend: str = "none"
@@ -414,10 +416,12 @@ def choose_grasp(proposal: Decision, grasp_gesture: HandPose | None, config: Dec
         if decision.candidates:
             # The generator already weighted its scores by the Gaussian attention around C^T.
             if decision.closing is not None:
-                decision.chosen_index, decision.grasp = select_grasp(
-                    decision.candidates, None, cfg.lam_closing, closing=decision.closing)
+                R_h, lam, closing = None, cfg.lam_closing, decision.closing
             else:
-                decision.chosen_index, decision.grasp = select_grasp(decision.candidates, decision.R_h, cfg.lam)
+                R_h, lam, closing = decision.R_h, cfg.lam, None
+            decision.ranking = selection_order(decision.candidates, R_h, lam, closing=closing).tolist()
+            decision.chosen_index = decision.ranking[0]
+            decision.grasp = nearer_twin(decision.candidates[decision.chosen_index], R_h)
         elif cfg.direct_fallback:
             notes.append("the generator found no candidate: direct pose instead")
         else:

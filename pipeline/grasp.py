@@ -267,6 +267,21 @@ def selection_scores(
     return s
 
 
+def selection_order(
+    candidates: list[Grasp],
+    R_h: np.ndarray | None,
+    lam: float,
+    attention_center: np.ndarray | None = None,
+    attention_sigma: float | None = None,
+    closing: np.ndarray | None = None,
+) -> np.ndarray:
+    """``(N,)`` int: the candidates' indices by :func:`selection_scores`, best first, ties to the earlier
+    candidate; the first is :func:`select_grasp`'s choice, the rest what an executor tries when the arm
+    cannot carry it out."""
+    s = selection_scores(candidates, R_h, lam, attention_center, attention_sigma, closing)
+    return np.argsort(-s, kind="stable")
+
+
 def select_grasp(
     candidates: list[Grasp],
     R_h: np.ndarray | None,
@@ -291,10 +306,15 @@ def select_grasp(
     """
     if not candidates:
         raise ValueError("select_grasp got no candidate grasps")
-    i = int(np.argmax(selection_scores(candidates, R_h, lam, attention_center, attention_sigma, closing)))
-    g = candidates[i]
+    i = int(selection_order(candidates, R_h, lam, attention_center, attention_sigma, closing)[0])
+    return i, nearer_twin(candidates[i], R_h)
+
+
+def nearer_twin(grasp: Grasp, R_h: np.ndarray | None) -> Grasp:
+    """Whichever of ``grasp`` and its 180° twin about the approach is closer to ``R_h`` (3, 3), the grasp
+    itself on a tie or without ``R_h``."""
     if R_h is not None:
-        twin = g.twin()
-        if rotation_angle(R_h, twin.R) < rotation_angle(R_h, g.R):
-            g = twin
-    return i, g
+        twin = grasp.twin()
+        if rotation_angle(R_h, twin.R) < rotation_angle(R_h, grasp.R):
+            return twin
+    return grasp

@@ -11,6 +11,8 @@ Output (``grasp.json``)::
     transferred_points   contact points on the target, full-image pixels; contact_point (3,) camera frame
     R_h            the gripper orientation the grasp gesture asks for (3×3, camera frame)
     candidates     how many grasp candidates were scored (0 for a direct grasp)
+    alternatives   the other candidates' ``graspnet_array`` in selection order, best first: what
+                   ``membank robot execute`` plans when the arm cannot carry out the chosen grasp
     timings        seconds per stage
     hands          the pointing and grasp hands used, each a keypoints-file record (feed it back with
                    ``--pointing`` / ``--gesture`` after saving it as ``{"hands": [record]}``)
@@ -196,6 +198,7 @@ def decision_report(decision, pointed, obs: Observation, bank, config, options: 
         "closing": _list(decision.closing),
         "candidates": len(decision.candidates),
         "chosen_index": decision.chosen_index,
+        "alternatives": [decision.candidates[i].to_graspnet_array().tolist() for i in decision.ranking[1:]],
         "timings": timings,
         "backend": decision.backend,
         "notes": list(decision.notes),

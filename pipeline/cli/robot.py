@@ -184,9 +184,13 @@ def execute(
     open_value: int = typer.Option(1000, "--open-value", help="Position register value that means open (1000 or 0)."),
     speed: float = typer.Option(0.1, "--speed", help="TCP speed, m/s (capped at 0.25)."),
     sdk_path: Path | None = typer.Option(None, "--sdk-path", help="Folder holding xCoreSDK_python*.so."),
+    alternatives: bool = typer.Option(
+        True, "--alternatives/--no-alternatives",
+        help="When the arm cannot carry out the chosen grasp, plan the decision's other candidates, best first."),
 ) -> None:
-    """Execute a grasp on the SR3: every check first (reach, workspace, table), then pre-grasp, approach,
-    close, lift. Prints the outcome; exit code 1 when the grasp was refused or failed."""
+    """Execute a grasp on the SR3: every check first (reach, workspace, table, the straight approach and lift
+    lines), then pre-grasp, approach, close, lift. Prints the outcome and which candidate was carried out;
+    exit code 1 when every grasp was refused or the grasp failed."""
     import numpy as np
 
     from pipeline.grasp import Grasp
@@ -198,7 +202,8 @@ def execute(
         g = record.get("grasp", record)
         if not g:
             raise ValueError("it holds no grasp (the decision found none)")
-        grasp = Grasp.from_graspnet_array(np.asarray(g["graspnet_array"], dtype=np.float64))
+        grasps = [Grasp.from_graspnet_array(np.asarray(a, dtype=np.float64))
+                  for a in [g["graspnet_array"], *(record.get("alternatives", []) if alternatives else [])]]
     except FileNotFoundError:
         raise typer.BadParameter(f"{grasp_json}: file not found") from None
     except (ValueError, KeyError, TypeError) as e:
@@ -225,9 +230,12 @@ def execute(
         p.setGravity(0, 0, -9.81, physicsClientId=client)
     robot = _connect(controller, dry_run, sdk_path, speed, client)
     try:
-        result = execute_grasp(robot, _gripper(gripper, robot, port, slave, open_value), grasp, T)
+        result = execute_grasp(robot, _gripper(gripper, robot, port, slave, open_value), grasps, T)
         if dry_run:
             _print_log(robot)
+        if result.plan is not None and result.plan.rank:
+            typer.echo(f"the chosen grasp cannot be carried out: candidate #{result.plan.rank + 1} of "
+                       f"{len(grasps)} (selection order) instead")
         typer.echo(f"outcome: {result.outcome}{' — ' + result.message if result.message else ''}")
     finally:
         robot.disconnect()

@@ -233,9 +233,9 @@ def _finger_parts(scene) -> tuple[set[int], set[int]]:
 
 
 def execute(prep: PreparedEpisode, grasp, min_lift: float = 0.10) -> dict:
-    """Run ``grasp`` (camera frame) on the simulated SR3 in a fresh copy of the episode's world
-    (:func:`pipeline.eval.scenes.rebuild_scene`, kept as ``prep.executed`` until the next execution); the
-    scoring facts."""
+    """Run ``grasp`` (camera frame; or grasps best first, the first that plans) on the simulated SR3 in a
+    fresh copy of the episode's world (:func:`pipeline.eval.scenes.rebuild_scene`, kept as ``prep.executed``
+    until the next execution); the scoring facts, ``plan_rank`` the grasp carried out (None: none was)."""
     from pipeline.eval.scenes import rebuild_scene
     from pipeline.robot import sr3
     from pipeline.robot.execute import ExecuteConfig, execute_grasp
@@ -261,6 +261,7 @@ def execute(prep: PreparedEpisode, grasp, min_lift: float = 0.10) -> dict:
         "part_contact": bool(part_contact),
         "message": result.message,
         "timings": result.timings,
+        "plan_rank": None if result.plan is None else result.plan.rank,
     }
 
 
@@ -299,17 +300,19 @@ def score(prep: PreparedEpisode, method: str, decided, min_lift: float = 0.10,
         rec.error = decided.error
     else:
         t = time.perf_counter()
-        key = _grasp_key(decided.grasp) if executions is not None else None
+        grasps = [decided.grasp, *decided.alternatives]
+        key = b"|".join(map(_grasp_key, grasps)) if executions is not None else None
         if key is not None and key in executions:
             facts = executions[key]
         else:
-            facts = execute(prep, decided.grasp, min_lift)
+            facts = execute(prep, grasps, min_lift)
             if key is not None:
                 executions[key] = facts
         rec.timings["execute"] = time.perf_counter() - t
         rec.outcome = facts["outcome"]
         rec.lifted = facts["lifted"]
         rec.part_contact = facts["part_contact"]
+        rec.plan_rank = facts["plan_rank"]
         rec.success = rec.outcome == "success"
         if facts["message"] and not rec.success:
             rec.error = facts["message"]

@@ -130,11 +130,14 @@ def method_stages(method: Method) -> dict[str, bool | None]:
 
 @dataclass
 class MethodDecision:
-    """What a method decided: its contact point (observation px), grasp (camera frame), provenance and the
-    funnel stages it reached (:data:`DECISION_STAGES`; None = the method has no such stage)."""
+    """What a method decided: its contact point (observation px), grasp (camera frame), the other candidates
+    in selection order (``alternatives``: what execution plans when the arm cannot carry out ``grasp``),
+    provenance and the funnel stages it reached (:data:`DECISION_STAGES`; None = the method has no such
+    stage)."""
 
     point: np.ndarray | None
     grasp: object | None
+    alternatives: list = field(default_factory=list)
     retrieved: list[str] = field(default_factory=list)
     backend: str = ""
     timings: dict[str, float] = field(default_factory=dict)
@@ -280,8 +283,9 @@ class Runtime:
             stages["topk_has_part"] = any(self.of_target_part(prep, i) for i in d.retrieved_ids)
         if stages["source_matches_part"] is not None:
             stages["source_matches_part"] = self.of_target_part(prep, d.source_id)
-        return MethodDecision(d.contact_pixel, d.grasp, retrieved=list(d.retrieved_ids[:5]), backend=d.backend,
-                              timings=dict(d.timings), decision=d, stages=stages)
+        alternatives = [d.candidates[i] for i in d.ranking[1:]]
+        return MethodDecision(d.contact_pixel, d.grasp, alternatives, retrieved=list(d.retrieved_ids[:5]),
+                              backend=d.backend, timings=dict(d.timings), decision=d, stages=stages)
 
     def _proposal(self, prep: PreparedEpisode, cfg):
         """:func:`pipeline.decide.propose` on the episode under ``cfg``, made once for all the episode's methods
@@ -314,7 +318,7 @@ class Runtime:
         """Reference, not a method: the point the person meant and the intended orientation, then the same
         generator and selection as the full pipeline. Its SR is the ceiling the execution side allows."""
         from pipeline.candidates import generate_candidates
-        from pipeline.grasp import select_grasp
+        from pipeline.grasp import nearer_twin, selection_order
 
         t0 = time.perf_counter()
         pixel = prep.observation.intrinsics.project(prep.target_cam)
@@ -324,9 +328,11 @@ class Runtime:
         stages = {"target_on_object": True, "topk_has_part": None, "source_matches_part": None}
         if not cands:
             return MethodDecision(pixel, None, backend="none", timings=timings, outcome="no_grasp", stages=stages)
-        _, grasp = select_grasp(cands, prep.R_intended_cam, ORACLE_LAMBDA, attention_center=prep.target_cam,
+        order = selection_order(cands, prep.R_intended_cam, ORACLE_LAMBDA, attention_center=prep.target_cam,
                                 attention_sigma=ATTENTION_SIGMA)
-        return MethodDecision(pixel, grasp, backend="none", timings=timings, stages=stages)
+        grasp = nearer_twin(cands[order[0]], prep.R_intended_cam)
+        return MethodDecision(pixel, grasp, [cands[i] for i in order[1:]], backend="none", timings=timings,
+                              stages=stages)
 
     def _random_point(self, prep: PreparedEpisode) -> MethodDecision:
         """Baseline: a uniformly random object pixel in the pointed ROI, then the grasp generator around it.
@@ -337,7 +343,7 @@ class Runtime:
         """
         from membank.camera import depth_to_points
         from pipeline.candidates import generate_candidates
-        from pipeline.grasp import select_grasp
+        from pipeline.grasp import selection_order
         from pipeline.pointing import PointingError, locate_target
 
         t0 = time.perf_counter()
@@ -371,8 +377,9 @@ class Runtime:
         timings = {"pointing": t1 - t0, "candidates": time.perf_counter() - t1}
         if not cands:
             return MethodDecision(pixel, None, backend="none", timings=timings, outcome="no_grasp", stages=stages)
-        _, grasp = select_grasp(cands, None, 0.0, attention_center=point, attention_sigma=ATTENTION_SIGMA)
-        return MethodDecision(pixel, grasp, backend="none", timings=timings, stages=stages)
+        order = selection_order(cands, None, 0.0, attention_center=point, attention_sigma=ATTENTION_SIGMA)
+        return MethodDecision(pixel, cands[order[0]], [cands[i] for i in order[1:]], backend="none",
+                              timings=timings, stages=stages)
 
 
 RANDOM_POINT_MIN_HEIGHT = 0.005

@@ -57,6 +57,8 @@ class EpisodeRecord:
         objects: objects in the scene (chance of picking the target without pointing is 1 / objects).
         gesture_error_mm: ``{'pointing', 'grasp'}`` → mean 3-D joint error of the sensed gesture, mm
             (None where no hand was sensed); the same for every method of an episode.
+        plan_rank: which of the decision's grasps, in selection order, the arm carried out (0: the chosen
+            one; more when the arm could not carry out those before it); None when none was executed.
     """
 
     task: str
@@ -78,6 +80,7 @@ class EpisodeRecord:
     funnel: dict[str, bool | None] = field(default_factory=dict)
     objects: int = 0
     gesture_error_mm: dict[str, float | None] = field(default_factory=dict)
+    plan_rank: int | None = None
 
     def __post_init__(self) -> None:
         if self.outcome not in OUTCOMES:

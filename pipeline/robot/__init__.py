@@ -2,7 +2,7 @@
 
 =====================  ============================================================================
 protocols              ``Robot`` / ``Gripper`` protocols, ``GripResult``, the error types
-execute                ``plan_grasp`` / ``execute_grasp`` (checks first, then pre-grasp, approach, close, lift)
+execute                ``plan_grasp``, ``plan_first``, ``execute_grasp``: checks, then pre-grasp, approach, close, lift
 sr3                    SR3 kinematic numbers, FK, limit-respecting IK, primitive URDF
 gripper_geometry       the 120 mm two-finger gripper's dimensions
 sim                    ``SimSR3`` + ``SimGripper`` in PyBullet (shares a client with a scene)
@@ -18,7 +18,8 @@ from importlib import import_module
 
 _EXPORTS = {
     "ExecuteConfig": "execute", "ExecutionResult": "execute", "GraspPlan": "execute", "GraspRefused": "execute",
-    "Workspace": "execute", "execute_grasp": "execute", "plan_grasp": "execute",
+    "Workspace": "execute", "execute_grasp": "execute", "plan_first": "execute",
+    "plan_grasp": "execute",
     "WHEELTEC_120": "gripper_geometry", "GripperGeometry": "gripper_geometry",
     "Gripper": "protocols", "GripperError": "protocols", "GripResult": "protocols", "MotionError": "protocols",
     "Robot": "protocols", "RobotConnectionError": "protocols", "RobotError": "protocols",
@@ -54,5 +55,6 @@ __all__ = [
     "UnreachableError",
     "Workspace",
     "execute_grasp",
+    "plan_first",
     "plan_grasp",
 ]

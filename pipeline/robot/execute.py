@@ -3,7 +3,9 @@
 Every check (workspace box, table clearance of the gripper, reachability of each pose and of the
 straight approach and lift lines) runs in :func:`plan_grasp`, before any command reaches the robot; a
 grasp that fails one raises :class:`GraspRefused`, which :func:`execute_grasp` reports as outcome
-``'refused'`` with the reason.
+``'refused'`` with the reason. Given grasps best first (a generator's candidates in selection order),
+:func:`plan_first` plans the first that passes, as a grasp planner does: a grasp the arm cannot carry out
+is no grasp, and the next-best one near the same contact usually is.
 
 Of the grasp and its 180° twin about the approach axis (the same physical grasp), the plan takes the
 one whose wrist angle (joint 6) is closer to the robot's current one.
@@ -13,7 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -71,7 +73,8 @@ class ExecuteConfig:
 
 @dataclass
 class GraspPlan:
-    """A checked grasp in the base frame: tool poses (4, 4) and the joint angles (6,) that reach them."""
+    """A checked grasp in the base frame: tool poses (4, 4) and the joint angles (6,) that reach them;
+    ``rank`` the grasp's place in the list :func:`plan_first` was given (0: the first choice)."""
 
     grasp: Grasp
     flipped: bool
@@ -82,6 +85,7 @@ class GraspPlan:
     q_grasp: np.ndarray
     q_lift: np.ndarray
     open_width: float
+    rank: int = 0
 
 
 @dataclass
@@ -151,6 +155,25 @@ def plan_grasp(robot, grasp_cam: Grasp, T_base_cam: np.ndarray, config: ExecuteC
     raise GraspRefused(reasons[0])
 
 
+def plan_first(robot, grasps: Sequence[Grasp], T_base_cam: np.ndarray, config: ExecuteConfig | None = None
+               ) -> GraspPlan:
+    """The plan of the first of ``grasps`` (camera frame, best first) that :func:`plan_grasp` accepts, its
+    ``rank`` set; :class:`GraspRefused` with the first grasp's reason when none is accepted."""
+    if not len(grasps):
+        raise ValueError("plan_first got no grasps")
+    first = None
+    for rank, g in enumerate(grasps):
+        try:
+            plan = plan_grasp(robot, g, T_base_cam, config)
+        except GraspRefused as exc:
+            first = first or exc
+            continue
+        plan.rank = rank
+        return plan
+    more = f" (and the {len(grasps) - 1} other grasps)" if len(grasps) > 1 else ""
+    raise GraspRefused(f"{first}{more}")
+
+
 def _plan_one(robot, g: Grasp, flipped: bool, open_width: float, q_now: np.ndarray, cfg: ExecuteConfig) -> GraspPlan:
     T_grasp = g.tool_pose()
     T_pre = T_grasp.copy()
@@ -192,7 +215,7 @@ def _check_lines(robot, plan: GraspPlan) -> None:
 def execute_grasp(
     robot,
     gripper: Gripper,
-    grasp_cam: Grasp,
+    grasp_cam: Grasp | Sequence[Grasp],
     T_base_cam: np.ndarray,
     config: ExecuteConfig | None = None,
     object_height: Callable[[], float] | None = None,
@@ -202,7 +225,8 @@ def execute_grasp(
     Args:
         robot: a :class:`~pipeline.robot.protocols.Robot`.
         gripper: a :class:`~pipeline.robot.protocols.Gripper`.
-        grasp_cam: the grasp in the camera frame (GraspNet convention).
+        grasp_cam: the grasp in the camera frame (GraspNet convention), or grasps best first: the first
+            that plans is executed (:func:`plan_first`; ``result.plan.rank`` says which).
         T_base_cam: ``(4, 4)`` camera → robot base.
         object_height: optional probe of the target's height (m, any fixed frame); with it, success also
             needs the object raised by ``config.min_lift``.
@@ -221,7 +245,8 @@ def execute_grasp(
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     try:
-        plan = plan_grasp(robot, grasp_cam, T_base_cam, cfg)
+        grasps = [grasp_cam] if isinstance(grasp_cam, Grasp) else list(grasp_cam)
+        plan = plan_first(robot, grasps, T_base_cam, cfg)
     except GraspRefused as exc:
         return ExecutionResult("refused", str(exc), timings={"plan": time.perf_counter() - t0})
     timings["plan"] = time.perf_counter() - t0

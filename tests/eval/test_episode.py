@@ -196,3 +196,25 @@ def test_resuming_with_another_bank_filter_is_refused(tiny_bank, tmp_path):
     with pytest.raises(ValueError, match="bank filter"):
         run_eval(EvalOptions(bank=tiny_bank, out=tmp_path, episodes=1, tasks=["mug.handle"], scenes=["single"],
                              methods=["oracle"], progress=False))
+
+
+def test_a_grasp_the_arm_cannot_carry_out_falls_back_on_the_next_candidate(tiny_bank):
+    from dataclasses import replace
+
+    from pipeline.eval.episode import execute, score
+    from pipeline.grasp import Grasp
+
+    prep = prepare_episode(load_tasks()["mug.handle"], "single", 2)
+    try:
+        decided = Runtime(tiny_bank).decide(prep, METHODS["oracle"])
+        g = decided.grasp
+        assert decided.alternatives and not any(a is g for a in decided.alternatives)
+        alone = execute(prep, g)
+        # Two metres further along the camera's view: out of the arm's reach.
+        away = Grasp(g.t + [0.0, 0.0, 2.0], g.R, g.width, g.depth, g.height, g.score)
+        assert execute(prep, away)["outcome"] == "unreachable"
+        rec = score(prep, "oracle", replace(decided, grasp=away, alternatives=[g, *decided.alternatives]))
+        assert rec.plan_rank == 1
+        assert rec.outcome == alone["outcome"] and alone["plan_rank"] == 0
+    finally:
+        prep.close()

@@ -114,6 +114,9 @@ def test_grasp_end_to_end(bank, capture, tmp_path, invoke):
     tool = np.array(report["grasp"]["tool_pose"])
     assert np.allclose(tool[:3, 2], np.array(report["grasp"]["R"])[:, 0])  # tool z = approach
     assert "tool_pose_base" in report["grasp"]
+    # The other candidates, best first, for the executor to fall back on.
+    assert len(report["alternatives"]) == report["candidates"] - 1
+    assert report["grasp"]["graspnet_array"] not in report["alternatives"]
     entities = {chunk.entity_path for chunk in RrdReader(str(rrd)).stream()}
     assert {"/scene/camera/image", "/scene/pointing/ray", "/scene/camera/image/roi", "/retrieval/0/image",
             "/scene/camera/image/transferred", "/scene/grasp/R_h", "/scene/grasp/chosen"} <= entities

@@ -3,7 +3,7 @@ import pytest
 
 from pipeline.grasp import Grasp
 from pipeline.robot import sr3
-from pipeline.robot.execute import ExecuteConfig, GraspRefused, execute_grasp, plan_grasp
+from pipeline.robot.execute import ExecuteConfig, GraspRefused, execute_grasp, plan_first, plan_grasp
 from pipeline.robot.sim import SimSR3
 
 # A camera 0.8 m above the table looking straight down: camera x = base −y, y = base −x, z = base −z.
@@ -92,6 +92,30 @@ def test_unusable_grasps_are_refused_before_any_command(robot, point, width, why
     np.testing.assert_allclose(robot.joint_positions(), q0, atol=1e-9)
     with pytest.raises(GraspRefused):
         plan_grasp(robot, top_down(point, width=width), T_BASE_CAM)
+
+
+def test_the_first_grasp_the_arm_can_carry_out_is_planned(robot):
+    out_of_reach, outside, fine = top_down([0.62, 0.3, 0.05]), top_down([1.1, 0.0, 0.05]), top_down([0.45, 0.05, 0.05])
+    plan = plan_first(robot, [out_of_reach, outside, fine, top_down([0.4, 0.0, 0.05])], T_BASE_CAM)
+    assert plan.rank == 2
+    np.testing.assert_allclose(plan.T_grasp[:3, 3], [0.45, 0.05, 0.03], atol=1e-9)
+    assert plan_first(robot, [fine, out_of_reach], T_BASE_CAM).rank == 0
+    # None plans: the first grasp's reason, and how many others were tried.
+    with pytest.raises(GraspRefused, match=r"reach.*\(and the 1 other grasps\)"):
+        plan_first(robot, [out_of_reach, outside], T_BASE_CAM)
+    with pytest.raises(ValueError, match="no grasps"):
+        plan_first(robot, [], T_BASE_CAM)
+
+
+def test_a_box_is_grasped_by_the_first_candidate_that_plans(scene):
+    box = scene.box([0.45, 0.05, 0.04], [0.025, 0.03, 0.04])
+    scene.settle(60)
+    robot = SimSR3(scene.client)
+    result = execute_grasp(robot, robot.gripper, [top_down([0.62, 0.3, 0.05]), top_down([0.45, 0.05, 0.07])],
+                           T_BASE_CAM, object_height=lambda: scene.height(box))
+    assert result.outcome == "success", result.message
+    assert result.plan.rank == 1
+    assert robot.held_body() == box
 
 
 def test_a_box_is_grasped_and_lifted(scene):

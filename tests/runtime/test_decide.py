@@ -60,6 +60,7 @@ def test_full_pipeline(bank, episode):
     devs = closing_deviation(d.closing, np.stack([c.R for c in d.candidates]))
     best = np.argmax([c.score for c in d.candidates] - cfg.lam_closing * devs)
     assert d.chosen_index == best
+    assert d.ranking[0] == best and sorted(d.ranking) == list(range(len(d.candidates)))
     assert d.backend == "offline/offline" and not d.notes
     assert tuple(d.pointed.roi_box) == d.roi_box
     assert {"pointing", "gesture_retrieval", "image_retrieval", "transfer", "rotation", "grasp"} <= set(d.timings)

@@ -10,6 +10,7 @@ from pipeline.grasp import (
     frobenius_deviation,
     gaussian_attention,
     select_grasp,
+    selection_order,
     selection_scores,
 )
 
@@ -28,6 +29,17 @@ def test_lambda_zero_picks_the_best_score():
     i, g = select_grasp(cands, R_H, lam=0.0)
     assert i == int(np.argmax([c.score for c in cands]))
     assert np.allclose(g.t, cands[i].t)
+
+
+def test_the_selection_order_ranks_every_candidate_best_first_ties_to_the_earlier():
+    cands = _candidates()
+    cands.append(Grasp(cands[3].t, cands[3].R, 0.05, score=cands[3].score))  # a tie with candidate 3
+    order = selection_order(cands, R_H, 0.5)
+    s = selection_scores(cands, R_H, 0.5)
+    assert sorted(order.tolist()) == list(range(len(cands)))
+    assert np.all(np.diff(s[order]) <= 0)
+    assert order.tolist().index(3) == order.tolist().index(len(cands) - 1) - 1
+    assert order[0] == select_grasp(cands, R_H, 0.5)[0]
 
 
 def test_large_lambda_picks_the_closest_orientation_counting_the_twin():
