@@ -185,11 +185,12 @@ def build_scene_cloud(
 
     on_target = in_workspace(pts, np.flatnonzero(keep & flags)) if target_mask is not None else []
     if len(on_target):
-        # Only what the hand can meet around the target matters (and a patch of table for the plane fit).
-        # Tested on every pixel before the kept ones are gathered: a few comparisons cost less than
-        # gathering all of them and masking again.
+        # Only what the hand can meet around the target matters (and a patch of table for the plane fit):
+        # no check looks further than _path_radius from a seed, nor a seed voxel's mean further than a
+        # voxel's diagonal from its target pixels. Tested on every pixel before the kept ones are gathered:
+        # a few comparisons cost less than gathering all of them and masking again.
         lo, hi = _column_min(pts[on_target]), _column_max(pts[on_target])
-        reach = cfg.gripper.max_width + cfg.gripper.finger_length + cfg.gripper.palm_thickness + cfg.approach_clearance
+        reach = _path_radius(cfg) + np.sqrt(3.0) * cfg.voxel_size
         with np.errstate(invalid="ignore"):
             keep &= _columns_in_box([pts[:, k] for k in range(3)], lo - reach, hi + reach)
     idx = np.flatnonzero(keep)
@@ -428,6 +429,14 @@ def _hand_extent(cfg: CandidateConfig) -> tuple[float, float, float]:
     return across, near_back, float(np.hypot(across, max(near_back, max(cfg.depths))))
 
 
+def _path_radius(cfg: CandidateConfig) -> float:
+    """The radius around a seed holding every point any check of :func:`_evaluate_seed` sees: the hand's
+    path back along the approach, ``approach_clearance`` behind the palm at the shallowest grasp."""
+    g = cfg.gripper
+    back = g.finger_length + g.palm_thickness + cfg.approach_clearance
+    return float(np.hypot(_hand_extent(cfg)[0], back - min(cfg.depths)))
+
+
 def _evaluate_seed(
     points: np.ndarray, normals: np.ndarray, nbr: np.ndarray, far_points: np.ndarray, far_tree, seed: np.ndarray,
     up: np.ndarray, plane_offset: float | None, cfg: CandidateConfig, approaches: np.ndarray, rotations: np.ndarray,
@@ -531,7 +540,7 @@ def _evaluate_seed(
     alive = ok.reshape(F, D).any(axis=1)
     if not alive.any():
         return None
-    far_nbr = np.asarray(far_tree.query_ball_point(seed, float(np.hypot(across, back - d_lo))), dtype=int)
+    far_nbr = np.asarray(far_tree.query_ball_point(seed, _path_radius(cfg)), dtype=int)
     fx, fy, fz, f_frame, _ = _frame_pairs(far_points[far_nbr] - seed, None, approaches, ref, other, A,
                                           (d_lo - back, -near_back), across, heights, alive=alive)
     x, y, z, frame_of = (np.concatenate(v) for v in ((x, fx), (y, fy), (z, fz), (frame_of, f_frame)))
