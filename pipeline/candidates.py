@@ -54,9 +54,9 @@ class CandidateConfig:
     table_min_fraction: float = 0.15
     normal_radius: float = 0.024
     # The sampling budget, chosen on the evaluation's dev episodes (docs/evaluation.md): 6 in-plane angles
-    # lifted as often as 8, and 16 seeds as often as 24 or 32 (the seeds are drawn around C^T) for 0.75
-    # of 32's time; 4 azimuths and 2 depths lifted less often.
-    num_seeds: int = 16
+    # lifted as often as 8, and 8 seeds about as often as 12 to 32 (the seeds are drawn around C^T) in
+    # half of 16's sampling time; 4 azimuths and 2 depths lifted less often.
+    num_seeds: int = 8
     approach_tilts: tuple[float, ...] = (0.0, 30.0, 60.0)
     approach_azimuths: int = 6
     use_normal_approach: bool = True
