@@ -370,6 +370,7 @@ def propose(
         notes.append("no affordance transfer: the contact point is the pointed point")
 
     # --- contact point in 3D
+    object_mask = None if roi_mask is None else paste_mask(roi_mask, box, observation.size)
     if contact_pixel is None and target_point is not None:
         decision.contact_pixel, decision.contact_point = target_pixel, target_point
     else:
@@ -377,15 +378,14 @@ def propose(
             w, h = observation.size
             contact_pixel = np.array([(w - 1) / 2, (h - 1) / 2])
         decision.contact_pixel = contact_pixel
-        decision.contact_point = contact_point_3d(contact_pixel, observation.depth, observation.intrinsics)
+        decision.contact_point = contact_point_3d(contact_pixel, observation.depth, observation.intrinsics,
+                                                  mask=object_mask)
 
     # --- grasp candidates
     if cfg.generator:
         from pipeline.candidates import generate_candidates
 
-        seeds = None
-        if cfg.seed_on_target and roi_mask is not None:
-            seeds = paste_mask(roi_mask, box, observation.size)
+        seeds = object_mask if cfg.seed_on_target else None
         decision.candidates = generate_candidates(
             observation, cfg.candidate_config, attention_center=decision.contact_point,
             attention_sigma=cfg.attention_sigma, object_mask=seeds,

@@ -155,7 +155,8 @@ def frobenius_deviation(R_h: np.ndarray, R: np.ndarray) -> np.ndarray:
 DIRECT_WIDTH = 0.10
 
 
-def contact_point_3d(pixel: np.ndarray, depth: np.ndarray, intrinsics: Intrinsics, radius: int = 3) -> np.ndarray:
+def contact_point_3d(pixel: np.ndarray, depth: np.ndarray, intrinsics: Intrinsics, radius: int = 3,
+                     mask: np.ndarray | None = None) -> np.ndarray:
     """Lift a contact pixel C^T to the camera frame.
 
     Args:
@@ -164,6 +165,9 @@ def contact_point_3d(pixel: np.ndarray, depth: np.ndarray, intrinsics: Intrinsic
         intrinsics: :class:`membank.camera.Intrinsics` of ``depth``.
         radius: half-size of the square window whose median valid depth is used (depth is noisy and has
             holes exactly at edges, where contact points like to sit).
+        mask: ``(H, W)`` bool, the target object's pixels: where the window holds some with valid depth,
+            only they count. At an object's edge the window also sees what lies behind the object, and
+            where that is most of it the median is the background's, tens of centimetres off.
 
     Returns:
         ``(3,)`` float64 camera-frame point, metres.
@@ -177,8 +181,11 @@ def contact_point_3d(pixel: np.ndarray, depth: np.ndarray, intrinsics: Intrinsic
         raise ValueError(f"contact pixel ({u:.1f}, {v:.1f}) lies outside the {w}x{h} depth image")
     col, row = int(round(u)), int(round(v))
     for r in (radius, 2 * radius, 4 * radius):
-        win = depth[max(row - r, 0) : row + r + 1, max(col - r, 0) : col + r + 1]
+        rows, cols = slice(max(row - r, 0), row + r + 1), slice(max(col - r, 0), col + r + 1)
+        win = depth[rows, cols]
         ok = valid_depth_mask(win)
+        if mask is not None and (ok & mask[rows, cols]).any():
+            ok &= mask[rows, cols]
         if ok.any():
             return intrinsics.deproject(np.array([u, v]), float(np.median(win[ok])))
     raise ValueError(f"no valid depth within {4 * radius} px of contact pixel ({u:.1f}, {v:.1f})")

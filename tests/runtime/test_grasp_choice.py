@@ -95,6 +95,19 @@ def test_direct_grasp_and_lifting():
         contact_point_3d(np.array([3.0, 3.0]), np.zeros((48, 64)), K)
 
 
+def test_a_contact_on_an_objects_edge_takes_the_objects_depth_not_the_background():
+    K = Intrinsics(fx=60.0, fy=60.0, cx=32.0, cy=24.0, width=64, height=48)
+    depth = np.full((48, 64), 0.8)  # the table behind
+    obj = np.zeros((48, 64), bool)
+    obj[20:, 30:] = True  # an object's corner, 0.45 m away
+    depth[obj] = 0.45
+    pixel = np.array([30.0, 20.0])  # its very corner: most of the window is the table
+    assert contact_point_3d(pixel, depth, K)[2] == pytest.approx(0.8)
+    assert contact_point_3d(pixel, depth, K, mask=obj)[2] == pytest.approx(0.45)
+    # A mask without valid depth in the window changes nothing.
+    assert contact_point_3d(pixel, depth, K, mask=np.zeros_like(obj))[2] == pytest.approx(0.8)
+
+
 def test_a_closing_axis_ranks_by_how_far_the_jaws_turn_from_it():
     from pipeline.grasp import closing_deviation
 
