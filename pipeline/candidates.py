@@ -54,8 +54,8 @@ class CandidateConfig:
     table_min_fraction: float = 0.15
     normal_radius: float = 0.024
     # The sampling budget, chosen on the evaluation's dev episodes (docs/evaluation.md): 6 in-plane angles
-    # lifted as often as 8, and 8 seeds about as often as 12 to 32 (the seeds are drawn around C^T) in
-    # half of 16's sampling time; 4 azimuths and 2 depths lifted less often.
+    # lifted as often as 8; 8 seeds, the first at C^T and the rest drawn around it, about as often as 12
+    # to 32 random ones in half of 16's sampling time; 4 azimuths and 2 depths lifted less often.
     num_seeds: int = 8
     approach_tilts: tuple[float, ...] = (0.0, 30.0, 60.0)
     approach_azimuths: int = 6
@@ -692,7 +692,14 @@ def candidates_from_cloud(
         weights = gaussian_attention(cloud.points[eligible], np.asarray(attention_center, float), attention_sigma)
         weights = weights + 1e-12
     n = min(cfg.num_seeds, len(eligible))
-    seeds = rng.choice(eligible, size=n, replace=False, p=weights / weights.sum())
+    if attention_center is not None:
+        # The point nearest the attention centre is always a seed, the others are drawn around it: with a
+        # few seeds a random draw can leave C^T itself untried.
+        first = int(np.argmax(weights))
+        rest, w = np.delete(eligible, first), np.delete(weights, first)
+        seeds = np.concatenate([[eligible[first]], rng.choice(rest, size=n - 1, replace=False, p=w / w.sum())])
+    else:
+        seeds = rng.choice(eligible, size=n, replace=False, p=weights / weights.sum())
     obstacle = np.flatnonzero(~cloud.table)
     points = cloud.points[obstacle]
     # Both trees below are built for a few queries: the cheap build (about half the time of a balanced one).

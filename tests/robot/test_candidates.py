@@ -76,6 +76,26 @@ def test_gaussian_attention_pulls_candidates_to_the_contact_point(scene):
     assert grasps[0].extras["terms"]["attention"] > 0.1
 
 
+def test_the_point_nearest_the_attention_centre_is_always_a_seed(scene, monkeypatch):
+    import pipeline.candidates as candidates
+
+    scene.box([0.45, 0.0, 0.03], [0.02, 0.10, 0.03])
+    scene.settle(30)
+    obs, _ = observe(scene)
+    seeds = []
+    evaluate = candidates._evaluate_seed
+    monkeypatch.setattr(candidates, "_evaluate_seed", lambda *a: seeds.append(a[5]) or evaluate(*a))
+    end = (np.linalg.inv(T_WORLD_CAM) @ [0.45, 0.08, 0.06, 1.0])[:3]
+    for n in (1, 4):
+        seeds.clear()
+        generate_candidates(obs, replace(FAST, num_seeds=n), attention_center=end, attention_sigma=0.02)
+        assert len(seeds) == n
+        cloud = candidates.build_scene_cloud(candidates.depth_to_points(obs.depth, obs.intrinsics).reshape(-1, 3),
+                                             FAST, obs.T_base_cam)
+        on_target = cloud.points[cloud.target]
+        np.testing.assert_array_equal(seeds[0], on_target[np.argmin(np.linalg.norm(on_target - end, axis=1))])
+
+
 @pytest.mark.parametrize("rejected", [(), (1, 3)])
 def test_the_reach_screen_keeps_the_best_reachable_and_screens_the_rest_only_when_needed(scene, monkeypatch,
                                                                                           rejected):
