@@ -34,6 +34,7 @@ import numpy as np
 from membank.camera import depth_to_points
 from pipeline.grasp import GRASPNET_TO_TOOL, Grasp, gaussian_attention, grasps_from_array, orientation_distance
 from pipeline.observation import Observation
+from pipeline.robot.execute import ExecuteConfig
 from pipeline.robot.gripper_geometry import WHEELTEC_120, GripperGeometry
 
 
@@ -64,7 +65,7 @@ class CandidateConfig:
     depths: tuple[float, ...] = (0.01, 0.02, 0.035)
     margin: float = 0.012
     # How far back along the approach the hand's path must be free (the pre-grasp distance of execution).
-    approach_clearance: float = 0.10
+    approach_clearance: float = ExecuteConfig.pregrasp_distance
     # Above the *estimated* table plane; a little more than execution's 2 mm above the true table.
     table_clearance: float = 0.005
     # With T_base_cam: keep only grasps whose pose, pre-grasp (approach_clearance back) and lift (reach_lift
@@ -72,7 +73,7 @@ class CandidateConfig:
     # the NMS survivors, best first.
     check_reach: bool = True
     reach_pool: int = 2
-    reach_lift: float = 0.15
+    reach_lift: float = ExecuteConfig.lift_height
     # Fingertips seen from the camera must not lie behind the observed surface by more than this: a single
     # view does not show an object's back, and a jaw "behind" the front face may be inside the object.
     occlusion_tolerance: float = 0.006
@@ -429,12 +430,17 @@ def _hand_extent(cfg: CandidateConfig) -> tuple[float, float, float]:
     return across, near_back, float(np.hypot(across, max(near_back, max(cfg.depths))))
 
 
+def _sweep_back(cfg: CandidateConfig) -> float:
+    """How far back along the approach from the fingertips the hand sweeps: fingers, palm and
+    ``approach_clearance`` behind it."""
+    g = cfg.gripper
+    return g.finger_length + g.palm_thickness + cfg.approach_clearance
+
+
 def _path_radius(cfg: CandidateConfig) -> float:
     """The radius around a seed holding every point any check of :func:`_evaluate_seed` sees: the hand's
-    path back along the approach, ``approach_clearance`` behind the palm at the shallowest grasp."""
-    g = cfg.gripper
-    back = g.finger_length + g.palm_thickness + cfg.approach_clearance
-    return float(np.hypot(_hand_extent(cfg)[0], back - min(cfg.depths)))
+    path (:func:`_sweep_back`) at the shallowest grasp."""
+    return float(np.hypot(_hand_extent(cfg)[0], _sweep_back(cfg) - min(cfg.depths)))
 
 
 def _evaluate_seed(
@@ -456,8 +462,7 @@ def _evaluate_seed(
     """
     g = cfg.gripper
     across, near_back, _ = _hand_extent(cfg)
-    # How far back along the approach the hand sweeps.
-    back = g.finger_length + g.palm_thickness + cfg.approach_clearance
+    back = _sweep_back(cfg)
     half = g.max_width / 2 + g.finger_thickness
     ft, fh = g.finger_thickness, g.finger_height / 2
     depth_list = np.asarray(cfg.depths, dtype=np.float64)

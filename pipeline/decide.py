@@ -191,6 +191,12 @@ class Decision:
     notes: list[str] = field(default_factory=list)
     pointed: PointingResult | None = None
 
+    @property
+    def alternatives(self) -> list[Grasp]:
+        """The candidates after the chosen one, in selection order: what execution plans when the arm
+        cannot carry out :attr:`grasp`."""
+        return [self.candidates[i] for i in self.ranking[1:]]
+
 
 @lru_cache(maxsize=8)
 def _backend(kind: str, name: str, weights: str | None, device: str):

@@ -198,7 +198,7 @@ def decision_report(decision, pointed, obs: Observation, bank, config, options: 
         "closing": _list(decision.closing),
         "candidates": len(decision.candidates),
         "chosen_index": decision.chosen_index,
-        "alternatives": [decision.candidates[i].to_graspnet_array().tolist() for i in decision.ranking[1:]],
+        "alternatives": [g.to_graspnet_array().tolist() for g in decision.alternatives],
         "timings": timings,
         "backend": decision.backend,
         "notes": list(decision.notes),

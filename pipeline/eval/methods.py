@@ -283,8 +283,7 @@ class Runtime:
             stages["topk_has_part"] = any(self.of_target_part(prep, i) for i in d.retrieved_ids)
         if stages["source_matches_part"] is not None:
             stages["source_matches_part"] = self.of_target_part(prep, d.source_id)
-        alternatives = [d.candidates[i] for i in d.ranking[1:]]
-        return MethodDecision(d.contact_pixel, d.grasp, alternatives, retrieved=list(d.retrieved_ids[:5]),
+        return MethodDecision(d.contact_pixel, d.grasp, d.alternatives, retrieved=list(d.retrieved_ids[:5]),
                               backend=d.backend, timings=dict(d.timings), decision=d, stages=stages)
 
     def _proposal(self, prep: PreparedEpisode, cfg):
