@@ -701,8 +701,10 @@ def candidates_from_cloud(
         # The point nearest the attention centre is always a seed, the others are drawn around it: with a
         # few seeds a random draw can leave C^T itself untried.
         first = int(np.argmax(weights))
-        rest, w = np.delete(eligible, first), np.delete(weights, first)
-        seeds = np.concatenate([[eligible[first]], rng.choice(rest, size=n - 1, replace=False, p=w / w.sum())])
+        seeds = eligible[first : first + 1]
+        if n > 1:
+            rest, w = np.delete(eligible, first), np.delete(weights, first)
+            seeds = np.concatenate([seeds, rng.choice(rest, size=n - 1, replace=False, p=w / w.sum())])
     else:
         seeds = rng.choice(eligible, size=n, replace=False, p=weights / weights.sum())
     obstacle = np.flatnonzero(~cloud.table)

@@ -94,6 +94,12 @@ def test_the_point_nearest_the_attention_centre_is_always_a_seed(scene, monkeypa
                                              FAST, obs.T_base_cam)
         on_target = cloud.points[cloud.target]
         np.testing.assert_array_equal(seeds[0], on_target[np.argmin(np.linalg.norm(on_target - end, axis=1))])
+    # A single point to seed from is that seed, whatever the budget.
+    one = np.zeros(len(cloud.points), bool)
+    one[np.flatnonzero(cloud.target)[0]] = True
+    seeds.clear()
+    candidates.candidates_from_cloud(replace(cloud, target=one), FAST, attention_center=end, attention_sigma=0.02)
+    assert len(seeds) == 1 and np.array_equal(seeds[0], cloud.points[one][0])
 
 
 @pytest.mark.parametrize("rejected", [(), (1, 3)])
