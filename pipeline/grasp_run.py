@@ -64,6 +64,7 @@ class GraspRunOptions:
     device: str | None = None
     roi_size: int | None = None
     epsilon: float = 0.01
+    finger_axis: bool = True
     out: Path = Path("grasp.json")
     rerun: argparse.Namespace | None = None  # where to send the recording (membank.rerun_cli); None: nowhere
 
@@ -74,15 +75,19 @@ class GestureInputs:
     The image detector is created on first use and shared by both gestures.
     """
 
-    def __init__(self, scene: Observation, detector: str, depth_scale: float | None, side: str | None) -> None:
+    def __init__(self, scene: Observation, detector: str, depth_scale: float | None, side: str | None,
+                 finger_axis: bool = True) -> None:
         self.scene = scene
+        self.finger_axis = finger_axis
         self.detector_name = detector
         self.depth_scale = depth_scale
         self.side = side
         self._detector = None
 
     def hand(self, path: Path, depth: Path | None, role: str) -> HandPose:
-        """The best-scored hand (of ``self.side`` if given) in ``path``; ValueError naming the file otherwise."""
+        """The best-scored hand (of ``self.side`` if given) in ``path``; ValueError naming the file otherwise.
+        A pointing hand's index finger is placed on its axis in the frame's depth
+        (:func:`pipeline.hands.finger.refine_pointing_hand`) unless ``finger_axis`` is off."""
         from pipeline.hands import KeypointsFileDetector, is_keypoints_file, make_detector
 
         obs = self._observation(path, depth)
@@ -97,7 +102,14 @@ class GestureInputs:
         if not hands:
             which = f"{self.side} hand" if self.side else "hand"
             raise ValueError(f"{path}: no {which} found for the {role} gesture")
-        return max(hands, key=lambda h: h.score)
+        best = max(hands, key=lambda h: h.score)
+        if role != "pointing" or not self.finger_axis:
+            return best
+        from pipeline.hands.finger import refine_pointing_hand
+
+        # With its own depth frame the pointing hand stands out against the scene frame (a static camera).
+        background = self.scene.depth if depth is not None else None
+        return refine_pointing_hand(best, obs.depth, obs.intrinsics, background)
 
     def _observation(self, path: Path, depth: Path | None) -> Observation:
         from pipeline.hands import is_keypoints_file
@@ -128,7 +140,7 @@ def run_grasp(options: GraspRunOptions) -> str:
     timings["load"] = time.perf_counter() - start
 
     start = time.perf_counter()
-    gestures = GestureInputs(obs, options.detector, options.depth_scale, options.hand_side)
+    gestures = GestureInputs(obs, options.detector, options.depth_scale, options.hand_side, options.finger_axis)
     pointing = gestures.hand(options.pointing, options.pointing_depth, "pointing")
     grasp_hand = gestures.hand(options.gesture, options.gesture_depth, "grasp")
     timings["hands"] = time.perf_counter() - start

@@ -91,6 +91,10 @@ def grasp(
         help="Side of the target ROI in pixels (default: 0.3 m at the target's depth).",
     ),
     epsilon: float = typer.Option(0.01, help="ε: depth points within this many metres of the pointing ray are hits."),
+    finger_axis: bool = typer.Option(
+        True, help="Fit the pointing finger's axis to its depth pixels and aim along it (off: the index "
+        "keypoints' own line, e.g. for exact keypoints from motion capture).",
+    ),
     out: Path = typer.Option(Path("grasp.json"), "--out", help="Where to write the result."),
     rrd: Path | None = typer.Option(None, "--rrd", help=rerun_cli.RRD_HELP),
     rerun_args: argparse.Namespace | None = None,
@@ -120,7 +124,7 @@ def grasp(
         pointing_depth=pointing_depth, gesture_depth=gesture_depth, depth_scale=depth_scale, T_base_cam=T_base_cam,
         detector=detector, hand_side=hand_side, backend=backend, candidates=candidates, top_k=top_k,
         retrieval=retrieval, category=category, where=where, weights=pairs, device=device,
-        roi_size=roi_size, epsilon=epsilon, out=out, rerun=sink,
+        roi_size=roi_size, epsilon=epsilon, finger_axis=finger_axis, out=out, rerun=sink,
     )
     try:
         summary = run_grasp(options)

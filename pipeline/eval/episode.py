@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.eval.record import EpisodeRecord
-from pipeline.eval.sensing import DetectorNoise, GestureFrame, SensedHand, gesture_frame, sense
+from pipeline.eval.sensing import DetectorNoise, GestureFrame, SensedHand, gesture_frame, sense, sense_pointing
 from pipeline.eval.tasks import Task, intended_rotation
 from pipeline.eval.user import Variation, draw_person, grasp_gesture, grasp_target_for, pointing_gesture
 from pipeline.metrics import distance_to_mask
@@ -176,7 +176,8 @@ def prepare_episode(task: Task, scene_kind: str, seed: int, config: EpisodeConfi
         gestures = {"pointing": gesture_frame(scene, pointing_world, person),
                     "grasp": gesture_frame(scene, grasp_world, person)}
         t4 = time.perf_counter()
-        sensed = {name: sense(g, K, rng, cfg.detector) for name, g in gestures.items()}
+        sensed = {"pointing": sense_pointing(gestures["pointing"], K, rng, obs.depth, cfg.detector),
+                  "grasp": sense(gestures["grasp"], K, rng, cfg.detector)}
         timings = {"scene": t1 - t0, "render": t2 - t1, "gestures": t3 - t2, "gesture_frames": t4 - t3,
                    "sensing": time.perf_counter() - t4}
         return PreparedEpisode(

@@ -20,7 +20,9 @@ from has no hand in it. What reaches the runtime is what a camera and a hand det
    the true shape plus isotropic noise of σ = 3.4 mm per axis, a mean error of 5.5 mm after Procrustes
    alignment (WiLoR's PA-MPJPE on FreiHAND, Potamias et al. 2024).
 3. **Lifting** by the runtime's own :func:`pipeline.hands.lifting.lift_keypoints` against the gesture
-   frame's depth, as ``membank grasp`` lifts a detector's output.
+   frame's depth, as ``membank grasp`` lifts a detector's output; the pointing hand's index finger is then
+   placed on its axis in that depth (:func:`pipeline.hands.finger.refine_pointing_hand`, the scene frame
+   as the frame without the hand: the camera is static), as ``membank grasp`` does (:func:`sense_pointing`).
 
 A hand of which fewer than :data:`MIN_JOINTS_IN_FRAME` joints fall in the frame is not detected (a
 detector needs to see the hand). The real MediaPipe detector (``pipeline.hands.mediapipe_backend``) finds
@@ -30,11 +32,12 @@ not offered here.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from membank.hand import NUM_JOINTS, WRIST, HandSide
+from pipeline.hands.finger import refine_pointing_hand
 from pipeline.hands.lifting import lift_keypoints
 from pipeline.observation import HandPose
 
@@ -160,3 +163,14 @@ def sense(gesture: GestureFrame, intrinsics, rng: np.random.Generator,
     except ValueError as exc:
         return SensedHand(None, keypoints_2d, why=f"lifting failed: {exc}")
     return SensedHand(HandPose(keypoints_2d, lifted.keypoints_3d, gesture.side), keypoints_2d)
+
+
+def sense_pointing(gesture: GestureFrame, intrinsics, rng: np.random.Generator, scene_depth: np.ndarray,
+                   noise: DetectorNoise = DetectorNoise()) -> SensedHand:
+    """:func:`sense` for the pointing hand, its index finger then placed on the finger's axis in the
+    gesture frame's depth, ``scene_depth`` ``(H, W)`` metres (the same camera without the hand) telling the
+    hand's pixels from the scene's."""
+    sensed = sense(gesture, intrinsics, rng, noise)
+    if sensed.pose is None:
+        return sensed
+    return replace(sensed, pose=refine_pointing_hand(sensed.pose, gesture.frame.depth, intrinsics, scene_depth))

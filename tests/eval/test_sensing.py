@@ -52,6 +52,34 @@ def test_runtime_keypoints_come_from_2d_detections_lifted_with_depth(prep, monke
     assert prep.pointing.pose is not None and prep.gesture_errors()["pointing"] > 0
 
 
+def test_the_pointing_hand_is_sensed_with_its_finger_on_the_depth_axis(prep, monkeypatch):
+    from membank.hand import INDEX_DIP, INDEX_MCP, INDEX_PIP, INDEX_TIP
+
+    calls = []
+    real = sensing.refine_pointing_hand
+
+    def spy(hand, depth, intrinsics, background=None, config=None):
+        calls.append((depth, background))
+        return real(hand, depth, intrinsics, background, config)
+
+    monkeypatch.setattr(sensing, "refine_pointing_hand", spy)
+    g = prep.gestures["pointing"]
+    K = prep.observation.intrinsics
+    plain = sensing.sense(g, K, np.random.default_rng(0))
+    refined = sensing.sense_pointing(g, K, np.random.default_rng(0), prep.observation.depth)
+    # The runtime's own refinement, on the gesture frame with the scene frame as its background …
+    assert len(calls) == 1 and calls[0][0] is g.frame.depth and calls[0][1] is prep.observation.depth
+    # … of the same detection (the draw of the detector's error is not changed by it).
+    assert np.array_equal(refined.keypoints_2d, plain.keypoints_2d)
+    chain = refined.pose.keypoints_3d[[INDEX_MCP, INDEX_PIP, INDEX_DIP, INDEX_TIP]]
+    centred = chain - chain.mean(0)
+    assert np.linalg.svd(centred, compute_uv=False)[1] < 1e-6  # the index joints lie on one line
+    assert not np.allclose(chain, plain.pose.keypoints_3d[[INDEX_MCP, INDEX_PIP, INDEX_DIP, INDEX_TIP]])
+    # The episode's own pointing hand is sensed this way.
+    episode_chain = prep.pointing.pose.keypoints_3d[[INDEX_MCP, INDEX_PIP, INDEX_DIP, INDEX_TIP]]
+    assert np.linalg.svd(episode_chain - episode_chain.mean(0), compute_uv=False)[1] < 1e-6
+
+
 def test_detector_noise_is_larger_for_hidden_joints_and_needs_the_hand_in_view(prep):
     g = prep.gestures["grasp"]
     K = prep.observation.intrinsics
