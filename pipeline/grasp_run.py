@@ -87,7 +87,8 @@ class GestureInputs:
     def hand(self, path: Path, depth: Path | None, role: str) -> HandPose:
         """The best-scored hand (of ``self.side`` if given) in ``path``; ValueError naming the file otherwise.
         A pointing hand's index finger is placed on its axis in the frame's depth
-        (:func:`pipeline.hands.finger.refine_pointing_hand`) unless ``finger_axis`` is off."""
+        (:func:`pipeline.hands.finger.refine_pointing_hand`) unless ``finger_axis`` is off or the hand is a
+        keypoints file without a depth of its own."""
         from pipeline.hands import KeypointsFileDetector, is_keypoints_file, make_detector
 
         obs = self._observation(path, depth)
@@ -103,7 +104,9 @@ class GestureInputs:
             which = f"{self.side} hand" if self.side else "hand"
             raise ValueError(f"{path}: no {which} found for the {role} gesture")
         best = max(hands, key=lambda h: h.score)
-        if role != "pointing" or not self.finger_axis:
+        # A keypoints file without a depth of its own need not have been taken with the scene capture, whose
+        # depth then does not show the finger: its keypoints are used as they are.
+        if role != "pointing" or not self.finger_axis or (depth is None and is_keypoints_file(path)):
             return best
         from pipeline.hands.finger import refine_pointing_hand
 

@@ -46,6 +46,11 @@ class FingerAxisConfig:
         min_points: fewer inliers than this is no finger to fit (the hand's keypoint line is kept).
         max_turn_deg: an axis turned further than this from the keypoints' own MCP → tip direction is
             something else in the corridor (the keypoint line is kept).
+        max_offset: the axis must pass this close to the lifted index keypoints (their median distance);
+            further, the corridor's pixels are not this hand's (a depth frame taken without the hand in it,
+            whose corridor holds the scene behind the finger) and the keypoint line is kept. Lifted keypoints
+            themselves are centimetres off at times: on the evaluation's dev episodes 3 cm refused 3 axes of
+            132 that put p* on the part, 6 cm none.
     """
 
     half_width: float = 0.012
@@ -57,6 +62,7 @@ class FingerAxisConfig:
     hypotheses: int = 128
     min_points: int = 30
     max_turn_deg: float = 45.0
+    max_offset: float = 0.06
 
 
 def index_axis(
@@ -78,8 +84,8 @@ def index_axis(
 
     Returns:
         a point on the axis ``(3,)`` (its inlier furthest towards the tip) and the unit direction ``(3,)``
-        MCP → tip, camera frame; None when the corridor holds too few of the hand's readings or no line
-        along the finger.
+        MCP → tip, camera frame; None when the corridor holds too few of the hand's readings, no line
+        along the finger, or a line away from the hand's keypoints.
     """
     config = config or FingerAxisConfig()
     depth = np.asarray(depth, dtype=np.float64)
@@ -134,6 +140,10 @@ def index_axis(
     if direction @ reference < 0:
         direction = -direction
     if np.degrees(np.arccos(np.clip(direction @ reference, -1.0, 1.0))) > config.max_turn_deg:
+        return None
+    chain = kp[list(INDEX_CHAIN)] - centre
+    offset = np.linalg.norm(chain - np.outer(chain @ direction, direction), axis=1)
+    if float(np.median(offset)) > config.max_offset:
         return None
     tip = centre + float(((on_line - centre) @ direction).max()) * direction
     return tip, direction

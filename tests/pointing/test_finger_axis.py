@@ -3,7 +3,7 @@ import pytest
 
 from membank.camera import Intrinsics
 from membank.hand import INDEX_DIP, INDEX_MCP, INDEX_PIP, INDEX_TIP, WRIST
-from pipeline.hands.finger import index_axis, refine_pointing_hand
+from pipeline.hands.finger import FingerAxisConfig, index_axis, refine_pointing_hand
 from pipeline.observation import HandPose
 from pipeline.pointing import fit_pointing_ray
 
@@ -18,26 +18,27 @@ def _unit(v):
     return v / np.linalg.norm(v)
 
 
-def render(with_finger: bool = True) -> np.ndarray:
-    """``(H, W)`` depth of a plane at TABLE_Z with, optionally, a finger (a cylinder MCP → TIP) before it."""
+def render(with_finger: bool = True, start=MCP, end=TIP, radius=RADIUS) -> np.ndarray:
+    """``(H, W)`` depth of a plane at TABLE_Z with, optionally, a finger (a cylinder ``start`` → ``end``)
+    before it."""
     vs, us = np.mgrid[0 : K.height, 0 : K.width]
     rays = np.stack([(us - K.cx) / K.fx, (vs - K.cy) / K.fy, np.ones_like(us, float)], -1)
     depth = np.full((K.height, K.width), TABLE_Z)
     if not with_finger:
         return depth
-    axis = TIP - MCP
+    axis = end - start
     length = np.linalg.norm(axis)
     a = axis / length
     # Ray p = z·r; distance to the axis line = radius, solved for z (quadratic).
     r_perp = rays - (rays @ a)[..., None] * a
-    m_perp = -MCP - (-MCP @ a) * a
+    m_perp = -start - (-start @ a) * a
     qa = np.einsum("...c,...c", r_perp, r_perp)
     qb = 2 * (r_perp @ m_perp)
-    qc = m_perp @ m_perp - RADIUS**2
+    qc = m_perp @ m_perp - radius**2
     disc = qb**2 - 4 * qa * qc
     hit = disc >= 0
     z = np.where(hit, (-qb - np.sqrt(np.maximum(disc, 0))) / (2 * qa), TABLE_Z + 1.0)
-    s = (z[..., None] * rays - MCP) @ a
+    s = (z[..., None] * rays - start) @ a
     hit &= (s >= 0) & (s <= length) & (z < TABLE_Z)
     depth[hit] = z[hit]
     return depth
@@ -120,7 +121,19 @@ def test_membank_grasp_aims_the_pointing_hand_along_its_finger(tmp_path):
 
     pointing = GestureInputs(scene, "mediapipe", None, None).hand(path, depth, "pointing")
     assert _angle(fit_pointing_ray(pointing.keypoints_3d)[1], truth) < 2.0
-    # The grasp hand, and the pointing hand with the finger axis off, are the file's keypoints.
-    for role, axis in (("grasp", True), ("pointing", False)):
-        got = GestureInputs(scene, "mediapipe", None, None, finger_axis=axis).hand(path, depth, role)
+    # The grasp hand, the pointing hand with the finger axis off, and a keypoints file without a depth of
+    # its own (the scene capture need not show its hand) are the file's keypoints.
+    for role, axis, own_depth in (("grasp", True, depth), ("pointing", False, depth), ("pointing", True, None)):
+        got = GestureInputs(scene, "mediapipe", None, None, finger_axis=axis).hand(path, own_depth, role)
         np.testing.assert_allclose(got.keypoints_3d, pose.keypoints_3d)
+
+
+def test_a_depth_without_the_hand_gives_no_axis():
+    # The depth was taken without the hand: the corridor along the finger shows a rod 15 cm behind it,
+    # parallel to it (a line as good as a finger's, but not where the hand's keypoints are).
+    behind = np.array([0.0, 0.0, 0.15])
+    depth = render(True, MCP + behind, TIP + behind, radius=0.02)
+    pose = hand(depth_error=False)
+    assert index_axis(pose, depth, K, config=FingerAxisConfig(max_offset=np.inf)) is not None
+    assert index_axis(pose, depth, K) is None
+    assert refine_pointing_hand(pose, depth, K) is pose
