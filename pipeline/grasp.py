@@ -156,7 +156,7 @@ DIRECT_WIDTH = 0.10
 
 
 def contact_point_3d(pixel: np.ndarray, depth: np.ndarray, intrinsics: Intrinsics, radius: int = 3,
-                     mask: np.ndarray | None = None) -> np.ndarray:
+                     mask: np.ndarray | None = None, band: float = 0.01) -> np.ndarray:
     """Lift a contact pixel C^T to the camera frame.
 
     Args:
@@ -165,9 +165,13 @@ def contact_point_3d(pixel: np.ndarray, depth: np.ndarray, intrinsics: Intrinsic
         intrinsics: :class:`membank.camera.Intrinsics` of ``depth``.
         radius: half-size of the square window whose median valid depth is used (depth is noisy and has
             holes exactly at edges, where contact points like to sit).
-        mask: ``(H, W)`` bool, the target object's pixels: where the window holds some with valid depth,
-            only they count. At an object's edge the window also sees what lies behind the object, and
-            where that is most of it the median is the background's, tens of centimetres off.
+        mask: ``(H, W)`` bool, the target object's pixels. Where the pixel itself has no reading on it and
+            the window holds some with valid depth, only they count: at an object's edge the window also
+            sees what lies behind the object, and where that is most of it the median is the
+            background's, tens of centimetres off.
+        band: where the pixel itself has a reading (on the mask, if given), only the window's readings within
+            this of it count: the median smooths the pixel's own surface, not the lid round a knob or the
+            body behind a handle, centimetres further.
 
     Returns:
         ``(3,)`` float64 camera-frame point, metres.
@@ -180,11 +184,14 @@ def contact_point_3d(pixel: np.ndarray, depth: np.ndarray, intrinsics: Intrinsic
     if not (-0.5 <= u < w - 0.5 and -0.5 <= v < h - 0.5):
         raise ValueError(f"contact pixel ({u:.1f}, {v:.1f}) lies outside the {w}x{h} depth image")
     col, row = int(round(u)), int(round(v))
+    own = float(depth[row, col]) if valid_depth_mask(depth[row, col]) and (mask is None or mask[row, col]) else None
     for r in (radius, 2 * radius, 4 * radius):
         rows, cols = slice(max(row - r, 0), row + r + 1), slice(max(col - r, 0), col + r + 1)
         win = depth[rows, cols]
         ok = valid_depth_mask(win)
-        if mask is not None and (ok & mask[rows, cols]).any():
+        if own is not None:
+            ok &= np.abs(win - own) <= band
+        elif mask is not None and (ok & mask[rows, cols]).any():
             ok &= mask[rows, cols]
         if ok.any():
             return intrinsics.deproject(np.array([u, v]), float(np.median(win[ok])))

@@ -102,10 +102,26 @@ def test_a_contact_on_an_objects_edge_takes_the_objects_depth_not_the_background
     obj[20:, 30:] = True  # an object's corner, 0.45 m away
     depth[obj] = 0.45
     pixel = np.array([30.0, 20.0])  # its very corner: most of the window is the table
+    assert contact_point_3d(pixel, depth, K)[2] == pytest.approx(0.45)  # the pixel's own surface
+    assert contact_point_3d(pixel, depth, K, mask=obj)[2] == pytest.approx(0.45)
+    # Where the pixel has no reading, the object's pixels of the window count, not the table's.
+    depth[20, 30] = 0.0
     assert contact_point_3d(pixel, depth, K)[2] == pytest.approx(0.8)
     assert contact_point_3d(pixel, depth, K, mask=obj)[2] == pytest.approx(0.45)
     # A mask without valid depth in the window changes nothing.
     assert contact_point_3d(pixel, depth, K, mask=np.zeros_like(obj))[2] == pytest.approx(0.8)
+
+
+def test_a_contact_on_a_knob_takes_the_knobs_depth_not_the_lid_around_it():
+    K = Intrinsics(fx=60.0, fy=60.0, cx=32.0, cy=24.0, width=64, height=48)
+    depth = np.full((48, 64), 0.8)
+    obj = np.zeros((48, 64), bool)
+    obj[10:40, 10:50] = True  # a kettle's lid, 0.50 m away, with a knob 3 cm nearer
+    depth[obj] = 0.50
+    depth[23:26, 31:34] = 0.47
+    knob = np.array([32.0, 24.0])
+    assert contact_point_3d(knob, depth, K, mask=obj)[2] == pytest.approx(0.47)
+    assert contact_point_3d(np.array([20.0, 20.0]), depth, K, mask=obj)[2] == pytest.approx(0.50)
 
 
 def test_a_closing_axis_ranks_by_how_far_the_jaws_turn_from_it():
