@@ -88,7 +88,7 @@ def index_axis(
         along the finger, or a line away from the hand's keypoints.
     """
     config = config or FingerAxisConfig()
-    depth = np.asarray(depth, dtype=np.float64)
+    depth = np.asarray(depth)
     uv = hand.keypoints_2d
     kp = hand.keypoints_3d
     reference = kp[INDEX_TIP] - kp[INDEX_MCP]
@@ -118,11 +118,12 @@ def index_axis(
     s, d = rel @ along, np.abs(rel @ across)
     inside = (s >= 0) & (s <= length + beyond) & (d <= half)
     us, vs, s = us.ravel()[inside], vs.ravel()[inside], s[inside]
-    zs = depth[vs, us]
-    ok = valid_depth_mask(depth)[vs, us]
+    # Only the corridor's readings are looked at, not the whole frame's.
+    zs = depth[vs, us].astype(np.float64)
+    ok = valid_depth_mask(zs)
     if background is not None:
-        bg = np.asarray(background, dtype=np.float64)[vs, us]
-        ok &= ~(valid_depth_mask(background)[vs, us] & (zs > bg - config.background_margin))
+        bg = np.asarray(background)[vs, us].astype(np.float64)
+        ok &= ~(valid_depth_mask(bg) & (zs > bg - config.background_margin))
     else:
         bins = np.floor(s / config.slice_px).astype(int)
         nearest = np.full(int(bins.max()) + 1 if len(bins) else 1, np.inf)
