@@ -9,6 +9,7 @@ Output (``grasp.json``)::
     pointing       u*, p*, the ray (origin, direction), inlier mask, ROI box
     retrieved      the retrieved triplets (id, score, clip, category, hand side), best first
     transferred_points   contact points on the target, full-image pixels; contact_point (3,) camera frame
+    transfer_radius      metres from p* the transfer was kept within (null: the whole pointed object)
     R_h            the gripper orientation the grasp gesture asks for (3×3, camera frame)
     candidates     how many grasp candidates were scored (0 for a direct grasp)
     alternatives   the other candidates' ``graspnet_array`` in selection order, best first: what
@@ -24,7 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -67,6 +68,8 @@ class GraspRunOptions:
     finger_axis: bool = True
     out: Path = Path("grasp.json")
     rerun: argparse.Namespace | None = None  # where to send the recording (membank.rerun_cli); None: nowhere
+    # DecideConfig fields set on the command line beyond those above (--transfer-radius).
+    decide_overrides: dict[str, object] = field(default_factory=dict)
 
 
 class GestureInputs:
@@ -191,7 +194,7 @@ def decide_config(options: GraspRunOptions):
         kw["weights"] = dict(options.weights)
     if options.device is not None:
         kw["device"] = options.device
-    return DecideConfig(**kw)
+    return DecideConfig(**{**kw, **options.decide_overrides})
 
 
 def decision_report(decision, pointed, obs: Observation, bank, config, options: GraspRunOptions,
@@ -206,6 +209,7 @@ def decision_report(decision, pointed, obs: Observation, bank, config, options: 
         "source_id": decision.source_id,
         "source_points": _list(decision.source_points),
         "transferred_points": _list(decision.transferred_points),
+        "transfer_radius": config.transfer_radius,
         "transfer_confidence": _list(decision.transfer_confidence),
         "contact_pixel": _list(decision.contact_pixel),
         "contact_point": _list(decision.contact_point),

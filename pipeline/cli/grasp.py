@@ -11,6 +11,7 @@ from pathlib import Path
 import typer
 
 from membank import rerun_cli
+from pipeline.cli.options import TRANSFER_RADIUS_HELP, transfer_radius_overrides
 
 calibrate_app = typer.Typer(
     name="calibrate",
@@ -95,6 +96,7 @@ def grasp(
         True, help="Fit the pointing finger's axis to its depth pixels and aim along it (off: the index "
         "keypoints' own line, e.g. for exact keypoints from motion capture).",
     ),
+    transfer_radius: str | None = typer.Option(None, "--transfer-radius", help=TRANSFER_RADIUS_HELP),
     out: Path = typer.Option(Path("grasp.json"), "--out", help="Where to write the result."),
     rrd: Path | None = typer.Option(None, "--rrd", help=rerun_cli.RRD_HELP),
     rerun_args: argparse.Namespace | None = None,
@@ -125,6 +127,7 @@ def grasp(
         detector=detector, hand_side=hand_side, backend=backend, candidates=candidates, top_k=top_k,
         retrieval=retrieval, category=category, where=where, weights=pairs, device=device,
         roi_size=roi_size, epsilon=epsilon, finger_axis=finger_axis, out=out, rerun=sink,
+        decide_overrides=transfer_radius_overrides(transfer_radius),
     )
     try:
         summary = run_grasp(options)

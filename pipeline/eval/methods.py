@@ -4,7 +4,9 @@
   affordance transfer, w/o rotation mapping, w/o grasp gesture, w/o grasp generator), one row per extra
   feature backend, and the Table I baselines that can be made honest offline: Robo-ABC-style (image
   retrieval only, no gesture), RAM-style (category filter from the task's phrase, then image retrieval),
-  a random point in the pointed region; and the oracle reference (the true target point and the task's
+  a random point in the pointed region; Robo-ABC as the paper ran it for its Table I (the target object given,
+  as a detector's crop would, and the transfer over the whole object: Robo-ABC has no input for where on
+  the object); and the oracle reference (the true target point and the task's
   orientation through the same generator: what execution allows).
 - :class:`Runtime` runs one method on a :class:`pipeline.eval.episode.PreparedEpisode`: the runtime's own
   :func:`pipeline.decide.decide` with the method's stage switches, on the observation and the gestures as
@@ -50,6 +52,8 @@ class Method:
             'oracle' (the true target point and intended orientation).
         backend: feature backend; None = the run's default.
         tta, fuse: transfer options (Robo-ABC: 8-way test-time augmentation, points averaged).
+        whole_object: transfer over the whole pointed object, not near the pointed point
+            (:attr:`pipeline.decide.DecideConfig.transfer_radius` None): the pointing only picks the object.
         rotation_mapping: how the grasp gesture ranks candidates ('closing' | 'paper'); None = the runtime's.
     """
 
@@ -65,6 +69,7 @@ class Method:
     backend: str | None = None
     tta: bool = False
     fuse: str | None = None
+    whole_object: bool = False
     rotation_mapping: str | None = None
 
 
@@ -80,6 +85,8 @@ METHODS: dict[str, Method] = {
         Method("no_generator", "w/o grasp generator", "ablation", generator=False),
         Method("robo_abc", "Robo-ABC-style (image retrieval only)", "baseline", grasp_gesture=False,
                rotation=False, retrieval="image", tta=True, fuse="mean"),
+        Method("robo_abc_object", "Robo-ABC, the paper's protocol (the object given, transfer over it)", "baseline",
+               grasp_gesture=False, rotation=False, retrieval="image", tta=True, fuse="mean", whole_object=True),
         Method("ram", "RAM-style (category filter + image retrieval)", "baseline", grasp_gesture=False,
                rotation=False, retrieval="category"),
         Method("random_point", "Random point in the pointed region", "baseline", grasp_gesture=False,
@@ -177,11 +184,13 @@ class Runtime:
             None = each row's own (:attr:`pipeline.decide.DecideConfig.embedder_name`).
         where: SQL predicate on the bank's ``bank`` view: the methods retrieve from those triplets only (a
             slice of the bank, e.g. for a bank-size sweep); the funnel still names every triplet's part.
+        decide_overrides: :class:`pipeline.decide.DecideConfig` fields every row decides with (e.g.
+            ``{"transfer_radius": None}``); a method's own settings win.
     """
 
     def __init__(self, bank, backend: str | None = None, weights: dict[str, str] | None = None,
                  candidate_config: dict | None = None, min_lift: float = 0.10, where: str | None = None,
-                 embedder: str | None = None) -> None:
+                 embedder: str | None = None, decide_overrides: dict | None = None) -> None:
         from membank.bank import Bank
 
         self.bank = Bank.open(bank)
@@ -191,6 +200,7 @@ class Runtime:
         self.min_lift = min_lift
         self.where = where
         self.embedder = embedder
+        self.decide_overrides = dict(decide_overrides or {})
         self._categories: dict[str, str] | None = None
         self._parts: dict[str, tuple[str | None, str | None]] | None = None
 
@@ -248,17 +258,21 @@ class Runtime:
             category = self.bank_category(prep.task.category)
             if category is None:
                 retrieval = "image"
-        extra = {"fuse": method.fuse} if method.fuse else {}
-        if method.rotation_mapping:
-            extra["rotation_mapping"] = method.rotation_mapping
-        return DecideConfig(
+        settings = dict(
             pointing=method.pointing, grasp_gesture=method.grasp_gesture, transfer=method.transfer,
             rotation=method.rotation, generator=method.generator, retrieval=retrieval, category=category,
             where=self.where, embedder=self.embedder,
             backend=method.backend or self.backend or DecideConfig.backend, weights=self.weights,
             tta=method.tta, attention_sigma=ATTENTION_SIGMA,
-            candidate_config=self.candidates_config(prep.candidate_seed), **extra,
+            candidate_config=self.candidates_config(prep.candidate_seed),
         )
+        if method.fuse:
+            settings["fuse"] = method.fuse
+        if method.whole_object:
+            settings["transfer_radius"] = None
+        if method.rotation_mapping:
+            settings["rotation_mapping"] = method.rotation_mapping
+        return DecideConfig(**{**self.decide_overrides, **settings})
 
     def _pipeline(self, prep: PreparedEpisode, method) -> MethodDecision:
         from pipeline.decide import choose_grasp
@@ -413,14 +427,15 @@ def run_methods(prep: PreparedEpisode, methods, runtime: Runtime, rrd: str | Pat
 
 def run_episode(bank, task: str, scene: str, seed: int, methods, backend: str | None = None,
                 weights: dict[str, str] | None = None, rrd: str | Path | None = None,
-                config: EpisodeConfig | None = None, tasks_csv=None) -> list[EpisodeRecord]:
+                config: EpisodeConfig | None = None, tasks_csv=None,
+                decide_overrides: dict | None = None) -> list[EpisodeRecord]:
     """``membank episode``: prepare one episode, run ``methods`` on it, optionally write rerun recordings."""
     from pipeline.eval.tasks import TASKS_CSV, load_tasks
 
     table = load_tasks(tasks_csv or TASKS_CSV)
     if task not in table:
         raise ValueError(f"unknown task {task!r}; known: {', '.join(table)}")
-    runtime = Runtime(bank, backend, weights)
+    runtime = Runtime(bank, backend, weights, decide_overrides=decide_overrides)
     prep = prepare_episode(table[task], scene, seed, config)
     try:
         return run_methods(prep, methods, runtime, rrd)

@@ -166,6 +166,8 @@ class EvalOptions:
     progress: bool = True
     tasks_csv: Path | None = None
     bank_where: str | None = None
+    # DecideConfig fields every row decides with (``--transfer-radius``); a method's own settings win.
+    decide_overrides: dict[str, object] = field(default_factory=dict)
 
     @property
     def first_seed(self) -> int:
@@ -179,14 +181,15 @@ class EvalOptions:
 
 
 def _episode_runner(bank: str, backend: str | None, weights: dict[str, str], tasks_csv: str | None,
-                    bank_where: str | None = None, embedder: str | None = None) -> EpisodeRunner:
+                    bank_where: str | None = None, embedder: str | None = None,
+                    decide_overrides: dict | None = None) -> EpisodeRunner:
     """Per worker: open the bank once, then prepare each episode and run its methods on it."""
     from pipeline.eval.episode import prepare_episode
     from pipeline.eval.methods import Runtime, run_methods
     from pipeline.eval.tasks import TASKS_CSV, load_tasks
 
     table = load_tasks(tasks_csv or TASKS_CSV)
-    runtime = Runtime(bank, backend, weights, where=bank_where, embedder=embedder)
+    runtime = Runtime(bank, backend, weights, where=bank_where, embedder=embedder, decide_overrides=decide_overrides)
 
     def run(spec: EpisodeSpec, methods: Sequence[Method]) -> list[EpisodeRecord]:
         prep = prepare_episode(table[spec.task], spec.scene, spec.seed)
@@ -206,15 +209,23 @@ def _previous_meta(out: Path) -> dict:
     return json.loads(previous.read_text()).get("meta", {}) if previous.exists() else {}
 
 
-def _check_same_bank_filter(options: EvalOptions) -> None:
-    """Records of one results folder come from one slice of the bank: resuming with another is refused."""
+def _settings(options: EvalOptions) -> dict[str, str]:
+    """The run's settings that change every row's decisions, as its report's ``meta`` names them."""
+    overrides = ", ".join(f"{k}={v}" for k, v in sorted(options.decide_overrides.items()))
+    return {"bank filter": options.bank_where or "none", "decide overrides": overrides or "none"}
+
+
+def _check_same_settings(options: EvalOptions) -> None:
+    """Records of one results folder come from one slice of the bank and one decision setting: resuming with
+    others is refused."""
     meta = _previous_meta(options.out)
     if not meta:
         return
-    before = meta.get("bank filter", "none")
-    if before != (options.bank_where or "none"):
-        raise ValueError(f"{options.out} holds episodes run with the bank filter {before!r}, not "
-                         f"{options.bank_where or 'none'!r}: use another --out")
+    for name, now in _settings(options).items():
+        before = meta.get(name, "none")
+        if before != now:
+            raise ValueError(f"{options.out} holds episodes run with the {name} {before!r}, not {now!r}: "
+                             "use another --out")
 
 
 def run_eval(options: EvalOptions) -> dict:
@@ -233,11 +244,12 @@ def run_eval(options: EvalOptions) -> dict:
     methods = resolve_methods(options.methods or DEFAULT_METHODS, [b for b in options.weights if b != options.backend])
     first = options.first_seed
     suite = build_suite(tasks, options.scenes or SCENE_KINDS, options.episodes, first)
-    _check_same_bank_filter(options)
+    _check_same_settings(options)
     store = RecordStore(options.out)
     work = plan(suite, methods, store.done())
     factory = partial(_episode_runner, str(options.bank), options.backend, dict(options.weights),
-                      str(options.tasks_csv) if options.tasks_csv else None, options.bank_where, options.embedder)
+                      str(options.tasks_csv) if options.tasks_csv else None, options.bank_where, options.embedder,
+                      dict(options.decide_overrides))
     # A resumed run's wall time is the sum over its calls (only the calls that ran something count).
     earlier = _previous_meta(options.out)
     earlier_wall = float(earlier.get("wall s, all calls", earlier.get("wall s this call", 0.0)))
@@ -246,7 +258,7 @@ def run_eval(options: EvalOptions) -> dict:
     wall = time.perf_counter() - started
     meta = {
         "bank": str(options.bank),
-        "bank filter": options.bank_where or "none",
+        **_settings(options),
         "split": options.split,
         "episodes per (task, scene)": options.episodes,
         "seeds": f"{first}…{first + options.episodes - 1}",

@@ -144,6 +144,14 @@ def test_methods_map_onto_decide_configs(tiny_bank):
     ranked = Runtime(tiny_bank, weights={"clip": "/models/clip", "dift": "/models/sd"}, embedder="clip")
     dift = ranked.decide_config(prep, resolve_methods(["backend:dift"])[0])
     assert dift.backend == "dift" and dift.embedder_name == "clip"
+    # Robo-ABC as the paper ran it: the pointing picks the object only, the transfer goes over all of it.
+    assert by["full"].transfer_radius == by["robo_abc"].transfer_radius == 0.02
+    assert by["robo_abc_object"].transfer_radius is None and by["robo_abc_object"].retrieval == "image"
+    # A run's overrides reach every row but what a method sets itself.
+    wide = Runtime(tiny_bank, decide_overrides={"transfer_radius": 0.05, "top_k": 3})
+    assert wide.decide_config(prep, METHODS["full"]).transfer_radius == 0.05
+    assert wide.decide_config(prep, METHODS["full"]).top_k == 3
+    assert wide.decide_config(prep, METHODS["robo_abc_object"]).transfer_radius is None
 
 
 def test_label_parts_names_the_grasped_parts_for_the_funnel(tiny_bank, tmp_path):
@@ -189,13 +197,17 @@ def _all_ids(runtime):
     return runtime.bank.select(("triplet_id",)).column("triplet_id").to_pylist()
 
 
-def test_resuming_with_another_bank_filter_is_refused(tiny_bank, tmp_path):
+def test_resuming_with_another_bank_filter_or_decision_setting_is_refused(tiny_bank, tmp_path):
     from pipeline.eval.runner import EvalOptions, run_eval
 
     (tmp_path / "report.json").write_text('{"meta": {"bank filter": "hash(triplet_id) % 2 = 0"}}')
     with pytest.raises(ValueError, match="bank filter"):
         run_eval(EvalOptions(bank=tiny_bank, out=tmp_path, episodes=1, tasks=["mug.handle"], scenes=["single"],
                              methods=["oracle"], progress=False))
+    (tmp_path / "report.json").write_text('{"meta": {"bank filter": "none", "decide overrides": "none"}}')
+    with pytest.raises(ValueError, match="decide overrides 'none', not 'transfer_radius=None'"):
+        run_eval(EvalOptions(bank=tiny_bank, out=tmp_path, episodes=1, tasks=["mug.handle"], scenes=["single"],
+                             methods=["oracle"], progress=False, decide_overrides={"transfer_radius": None}))
 
 
 def test_a_grasp_the_arm_cannot_carry_out_falls_back_on_the_next_candidate(tiny_bank):

@@ -199,3 +199,29 @@ def test_grasp_direct_pose_and_options(bank, capture, tmp_path, invoke):
     (tmp_path / "again.json").write_text(json.dumps({"hands": [report["hands"]["pointing"]]}))
     (again,) = KeypointsFileDetector(tmp_path / "again.json").detect(capture["obs"])
     assert np.allclose(again.keypoints_3d, report["hands"]["pointing"]["keypoints_3d"])
+
+
+def test_transfer_radius_keeps_the_contact_near_the_pointed_point(bank, capture, tmp_path, invoke):
+    from membank.camera import depth_to_points
+
+    d = capture["dir"]
+    base = ["grasp", "--bank", bank, "--color", d / "color.png", "--depth", d / "depth.png",
+            "--intrinsics", d / "K.json", "--pointing", d / "pointing.json", "--gesture", d / "gesture.json",
+            "--direct"]
+    obs = capture["obs"]
+    cloud = depth_to_points(obs.depth, obs.intrinsics, organised=True)
+    for radius in ("0.006", "none"):
+        out = tmp_path / f"r{radius}.json"
+        res = invoke(*base, "--transfer-radius", radius, "--out", out)
+        assert res.exit_code == 0, res.output
+        report = json.loads(out.read_text())
+        p_star = np.array(report["pointing"]["point"])
+        pts = np.rint(np.array(report["transferred_points"])).astype(int)
+        far = np.linalg.norm(cloud[pts[:, 1], pts[:, 0]] - p_star, axis=1).max()
+        if radius == "none":
+            assert report["transfer_radius"] is None
+        else:
+            assert report["transfer_radius"] == 0.006 and far <= 0.006 + 1e-4
+    res = invoke(*base, "--transfer-radius", "wide", "--out", tmp_path / "bad.json")
+    assert res.exit_code == 2 and "expected a positive radius" in " ".join(res.output.replace("│", " ").split())
+    assert not (tmp_path / "bad.json").exists()
