@@ -52,8 +52,7 @@ def episode(
         None, "--method", "-m",
         help="Method(s) to run on the episode (repeat or comma-separate): full, no_pointing, no_transfer, "
         "no_rotation, paper_rotation, no_grasp_gesture, no_generator, robo_abc, robo_abc_object, ram, random_point, "
-        "oracle (reference: the true "
-        "target point and intended orientation), backend:<name>. Default: full.",
+        "oracle (reference: the true target point and intended orientation), backend:<name>. Default: full.",
     ),
     backend: str | None = typer.Option(None, "--backend", help="Default feature backend (default: the runtime's)."),
     backend_weights: list[str] | None = typer.Option(
