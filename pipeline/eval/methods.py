@@ -328,8 +328,10 @@ class Runtime:
         return replace(CandidateConfig(), seed=seed, **self.candidate_config)
 
     def _oracle(self, prep: PreparedEpisode) -> MethodDecision:
-        """Reference, not a method: the point the person meant and the intended orientation, then the same
-        generator and selection as the full pipeline. Its SR is the ceiling the execution side allows."""
+        """Reference, not a method: the point the person meant and the intended orientation, through the same
+        generator as the full pipeline; its candidates ranked by the paper's eq. 4 against the intended
+        orientation (λ = :data:`ORACLE_LAMBDA`) with the attention around the true point applied once more.
+        Its SR is the ceiling the execution side allows."""
         from pipeline.candidates import generate_candidates
         from pipeline.grasp import nearer_twin, selection_order
 
