@@ -17,7 +17,7 @@ TRANSFER_RADIUS_HELP = (
 )
 
 
-def transfer_radius_overrides(text: str | None, param_hint: str = "--transfer-radius") -> dict[str, float | None]:
+def transfer_radius_overrides(text: str | None) -> dict[str, float | None]:
     """``{}`` when the option is not given (the runtime's default), else ``{"transfer_radius": metres or None}``.
 
     Raises:
@@ -33,5 +33,5 @@ def transfer_radius_overrides(text: str | None, param_hint: str = "--transfer-ra
         radius = math.nan
     if not math.isfinite(radius) or radius <= 0:
         raise typer.BadParameter(f"expected a positive radius in metres or 'none', got {text!r}",
-                                 param_hint=param_hint)
+                                 param_hint="--transfer-radius")
     return {"transfer_radius": radius}
