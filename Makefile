@@ -30,9 +30,9 @@ test: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(PY) -m pytest -q
 
-# The grasp benchmark (docs/evaluation.md): its bank, then the twelve methods and the oracle on the test seeds.
+# The grasp benchmark (docs/evaluation.md): its bank, then the eleven methods and the oracle on the test seeds.
 BENCH   ?= build
-METHODS := full,no_pointing,no_transfer,no_rotation,paper_rotation,paper_hierarchy,no_grasp_gesture,no_generator,robo_abc,robo_abc_object,ram,random_point,oracle
+METHODS := full,no_pointing,no_transfer,no_rotation,paper_rotation,no_grasp_gesture,no_generator,robo_abc,robo_abc_object,ram,random_point,oracle
 MEMBANK := $(VENV)/bin/membank
 
 benchmark-eval: $(STAMP)

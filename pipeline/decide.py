@@ -1,8 +1,7 @@
 """One GAT-Grasp decision for one observation: pointing → ROI → retrieval → transfer → R_h → grasp.
 
     observation + pointing gesture ──► locate_target ──► ROI crop I^T (+ object mask estimate)
-    I^T ──► ImageRanker top-K ──► the grasp gesture's best (GestureIndex) ──► source (I^S, C^S)
-        (hierarchy='gesture_first', the paper's Alg. 1: GestureIndex top-K ──► ImageRanker top-1)
+    grasp gesture ──► GestureIndex top-K ──► ImageRanker top-1 ──► source (I^S, C^S)
     (I^S, C^S), I^T ──► transfer_points ──► C^T (crop px → image px) ──► C^T 3D (depth + intrinsics)
     grasp gesture ──► hand_closing ──► closing axis c_h (and hand_rotation ──► R_h, the paper's mapping)
     generator on:  generate_candidates(attention at C^T) ──► select_grasp(argmax s_i − λ_c(1 − |c_h·y_i|))
@@ -18,13 +17,6 @@ across the table reaches in another way, and copying the hand's approach sent it
 cannot carry out. The closing axis (how the part is squeezed) is the object's, not the arm's. On the
 evaluation's dev episodes (seeds 0–3, 34 with candidates) the same candidates ranked by the paper's eq. 4
 succeeded in 14, by score alone in 19, by the closing axis in 20 (λ_c = 0.3; 18 with λ_c = 1).
-
-Why the image's top-K first and the gesture's pick among them by default: the image tells the category, the
-gesture the part. On the evaluation's dev episodes (seeds 0–23, 251 with both hands sensed) the top-1 by
-gesture alone is of the target's category in 120, by image alone in 206; gesture top-5 then image picks a
-source of the target's category and part in 119, image top-5 then gesture in 154. Where the transfer
-decides the part (over the whole object, ``transfer_radius=None``) that is worth +6.8 points of success
-[+0.4, +13.1], within 2 cm of p* +1.6 [−2.8, +6.0] (docs/evaluation.md).
 
 Every stage can be switched off for the paper's ablations (:class:`DecideConfig`):
 
@@ -64,8 +56,6 @@ if TYPE_CHECKING:
     from pipeline.pointing import PointingConfig, PointingResult
 
 Retrieval = Literal["gesture", "image", "category"]
-Hierarchy = Literal["image_first", "gesture_first"]
-HIERARCHIES: tuple[str, ...] = ("image_first", "gesture_first")
 
 # Orientation of the direct pose when there is no R_h: approach along the camera's optical axis (into the
 # scene), jaws closing along camera x (GraspNet columns: approach, closing, approach × closing).
@@ -83,10 +73,7 @@ class DecideConfig:
         retrieval: 'gesture' | 'image' | 'category'.
         category: the target's category for ``retrieval='category'``.
         where: extra SQL predicate on the bank's ``bank`` view (e.g. ``"source = 'hoi4d'"``).
-        hierarchy: the order of the two retrieval stages: 'image_first' (the image's top-K, then the
-            gesture's most similar of them) or 'gesture_first' (the paper's Alg. 1: the gesture's top-K, then
-            the image's most similar).
-        top_k: K of the first retrieval stage (Robo-ABC and RAM use 5).
+        top_k: K of the gesture stage (Robo-ABC and RAM use 5).
         mirror: compare a query with gestures of both hands (left ones mirrored).
         backend: feature backend of retrieval and transfer ('offline', 'clip', 'dift', 'dinov2').
         embedder: backend of the image-ranking stage when it should differ from ``backend`` (the paper: CLIP
@@ -118,7 +105,6 @@ class DecideConfig:
     retrieval: Retrieval = "gesture"
     category: str | None = None
     where: str | None = None
-    hierarchy: Hierarchy = "image_first"
     top_k: int = 5
     mirror: bool = True
     backend: str = "offline"
@@ -145,8 +131,6 @@ class DecideConfig:
             raise ValueError(f"retrieval must be 'gesture', 'image' or 'category', got {self.retrieval!r}")
         if self.retrieval == "category" and not self.category:
             raise ValueError("retrieval='category' needs the target's category (DecideConfig.category)")
-        if self.hierarchy not in HIERARCHIES:
-            raise ValueError(f"hierarchy must be one of {HIERARCHIES}, got {self.hierarchy!r}")
         if self.top_k < 1:
             raise ValueError(f"top_k must be at least 1, got {self.top_k}")
         if self.rotation_mapping not in ("closing", "paper"):
@@ -167,10 +151,8 @@ class Decision:
         roi_box: ``(x0, y0, x1, y1)`` of the target crop I^T (may extend past the image).
         target_pixel, target_point: the pointed u* ``(2,)`` and p* ``(3,)`` (None without pointing / depth).
         roi_mask: ``(h, w)`` bool object mask estimated in the crop, or None.
-        retrieved_ids: the triplet ids the last retrieval stage ranked, best (the source) first: the image's
-            top-K by gesture similarity, the gesture's top-K by image similarity (``gesture_first``), or the
-            whole bank by image similarity without the gesture stage; ``gesture_scores`` their gesture
-            cosines (None when the gesture stage was off) and ``image_scores`` their image cosines.
+        retrieved_ids: triplet ids ranked by the image stage (best first); ``gesture_scores`` their
+            gesture cosines (None when the gesture stage was off) and ``image_scores`` their image cosines.
         source_id: the triplet whose contact points were transferred.
         source_points: ``(k, 2)`` C^S in source-crop pixels; ``transferred_points`` ``(k, 2)`` their
             transfers in image pixels, ``transfer_confidence`` ``(k,)`` max cosines.
@@ -350,36 +332,23 @@ def propose(
         embedder = _backend("embedder", cfg.embedder_name, cfg.weights.get(cfg.embedder_name), cfg.device)
         matcher = _backend("matcher", cfg.backend, cfg.weights.get(cfg.backend), cfg.device)
         decision.backend = f"{embedder.name}/{matcher.name}"
-        ranker = ImageRanker(embedder, memory)
-        gesture_scores = None
         if use_gesture and cfg.retrieval == "gesture":
-            if cfg.hierarchy == "gesture_first":
-                ids, g_scores = memory.index.topk(grasp_gesture.keypoints_3d, grasp_gesture.side, cfg.top_k)
-                lap("gesture_retrieval")
-                _require_gestures(ids, grasp_gesture)
-                ranked, i_scores = ranker.rank(ids, crop, roi_mask)
-                lap("image_retrieval")
-                score_of = dict(zip(ids, g_scores.tolist(), strict=True))
-                gesture_scores = [score_of[i] for i in ranked]
-            else:
-                ids, g_scores = memory.index.similarities(grasp_gesture.keypoints_3d, grasp_gesture.side)
-                _require_gestures(ids, grasp_gesture)
-                ranked, i_scores = ranker.rank(ids, crop, roi_mask)
-                ranked, i_scores = ranked[: cfg.top_k], i_scores[: cfg.top_k]
-                lap("image_retrieval")
-                score_of = dict(zip(ids, g_scores.tolist(), strict=True))
-                top = np.array([score_of[i] for i in ranked])
-                order = np.argsort(-top, kind="stable")
-                ranked, i_scores, gesture_scores = ranked[order], i_scores[order], top[order].tolist()
-                lap("gesture_retrieval")
+            ids, g_scores = memory.index.topk(grasp_gesture.keypoints_3d, grasp_gesture.side, cfg.top_k)
+            score_of = dict(zip(ids, g_scores.tolist(), strict=True))
         else:
+            ids, score_of = memory.ids, None
             if cfg.retrieval == "gesture":
                 notes.append("gesture retrieval off: ranking the whole bank by image similarity")
-            ranked, i_scores = ranker.rank(memory.ids, crop, roi_mask)
-            lap("image_retrieval")
+        lap("gesture_retrieval")
+        if len(ids) == 0:
+            raise ValueError(
+                f"no stored gesture of the {grasp_gesture.side} hand to compare with (mirroring is off)"
+            )
+        ranked, i_scores = ImageRanker(embedder, memory).rank(ids, crop, roi_mask)
         decision.retrieved_ids = [str(i) for i in ranked]
         decision.image_scores = i_scores.tolist()
-        decision.gesture_scores = gesture_scores
+        decision.gesture_scores = [score_of[i] for i in ranked] if score_of is not None else None
+        lap("image_retrieval")
         source = memory.entries([ranked[0]])[0]
         near = None
         if cfg.transfer_radius is not None and pointed is not None:
@@ -481,11 +450,6 @@ def paste_mask(mask: np.ndarray, box: tuple[int, int, int, int], size: tuple[int
         return None
     full[iy0:iy1, ix0:ix1] = mask[iy0 - y0 : iy1 - y0, ix0 - x0 : ix1 - x0]
     return full if full.any() else None
-
-
-def _require_gestures(ids: np.ndarray, grasp_gesture: HandPose) -> None:
-    if len(ids) == 0:
-        raise ValueError(f"no stored gesture of the {grasp_gesture.side} hand to compare with (mirroring is off)")
 
 
 def _within(depth: np.ndarray, intrinsics, point: np.ndarray, radius: float) -> np.ndarray:

@@ -10,7 +10,6 @@ Output (``grasp.json``)::
     retrieved      the retrieved triplets (id, score, clip, category, hand side), best first
     transferred_points   contact points on the target, full-image pixels; contact_point (3,) camera frame
     transfer_radius      metres from p* the transfer was kept within (null: the whole pointed object)
-    hierarchy      the order of the retrieval stages ('image_first' or 'gesture_first', the paper's)
     R_h            the gripper orientation the grasp gesture asks for (3×3, camera frame)
     candidates     how many grasp candidates were scored (0 for a direct grasp)
     alternatives   the other candidates' ``graspnet_array`` in selection order, best first: what
@@ -211,7 +210,6 @@ def decision_report(decision, pointed, obs: Observation, bank, config, options: 
         "source_points": _list(decision.source_points),
         "transferred_points": _list(decision.transferred_points),
         "transfer_radius": config.transfer_radius,
-        "hierarchy": config.hierarchy,
         "transfer_confidence": _list(decision.transfer_confidence),
         "contact_pixel": _list(decision.contact_pixel),
         "contact_point": _list(decision.contact_point),

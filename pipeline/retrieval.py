@@ -1,11 +1,9 @@
-"""Hierarchical retrieval from the memory bank (paper §III-B, Alg. 1): gesture and image similarity.
+"""Hierarchical retrieval from the memory bank (paper §III-B, Alg. 1): gesture top-K, then image top-1.
 
-:class:`GestureIndex`: cosine similarity between the query's canonical gesture
+Stage 1, :class:`GestureIndex`: cosine similarity between the query's canonical gesture
 (:func:`membank.hand.canonicalize`, a flattened ``(63,)`` vector) and every stored gesture, exact top-K by
-one float32 matrix–vector product. :class:`ImageRanker`: source crops ordered by the cosine of their global
-image embedding with the target ROI crop's. :func:`pipeline.decide.propose` chains the two in either order
-(:attr:`pipeline.decide.DecideConfig.hierarchy`): the paper's gesture top-K then the image's best, or the
-image's top-K then the gesture's best.
+one float32 matrix–vector product. Stage 2, :class:`ImageRanker`: among those K, the source crop whose
+global image embedding is closest (cosine) to the target ROI crop's.
 
 Chirality: a stored ``gesture`` is already canonical, with left hands mirrored into right-hand form
 (membank.hand's single mirroring rule). With ``mirror=True`` (default) a query of either hand is compared
@@ -126,27 +124,18 @@ class GestureIndex:
 
     def topk_vector(self, query: np.ndarray, side: HandSide, k: int = 5) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`topk` for an already canonical, unit ``(63,)`` query vector."""
+        if side not in HAND_SIDES:
+            raise ValueError(f"hand side must be 'right' or 'left', got {side!r}")
         if k < 1:
             raise ValueError(f"k must be at least 1, got {k}")
-        ids, scores = self.similarities_vector(query, side)
+        rows = slice(0, len(self.ids)) if self.mirror else self._slices[side]
+        scores = self.vectors[rows] @ np.asarray(query, dtype=np.float32)
         k = min(k, len(scores))
         if k == 0:
             return np.empty(0, dtype=object), np.empty(0, dtype=np.float32)
         top = np.argpartition(-scores, k - 1)[:k] if k < len(scores) else np.arange(len(scores))
         top = top[np.lexsort((top, -scores[top]))]
-        return ids[top], scores[top]
-
-    def similarities(self, query_keypoints: np.ndarray, side: HandSide) -> tuple[np.ndarray, np.ndarray]:
-        """Every stored gesture a query hand is compared with (both hands' with ``mirror``, else its own
-        side's), unranked: ``ids`` ``(n,)`` object array and ``scores`` ``(n,)`` float32 cosine similarities."""
-        return self.similarities_vector(self.query_vector(query_keypoints, side), side)
-
-    def similarities_vector(self, query: np.ndarray, side: HandSide) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`similarities` for an already canonical, unit ``(63,)`` query vector."""
-        if side not in HAND_SIDES:
-            raise ValueError(f"hand side must be 'right' or 'left', got {side!r}")
-        rows = slice(0, len(self.ids)) if self.mirror else self._slices[side]
-        return self.ids[rows], self.vectors[rows] @ np.asarray(query, dtype=np.float32)
+        return self.ids[rows][top], scores[top]
 
 
 @dataclass

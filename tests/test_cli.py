@@ -33,17 +33,3 @@ def test_transfer_radius_option_parses_metres_or_none():
     for bad in ("0", "-0.02", "inf", "nan", "2cm"):
         with pytest.raises(typer.BadParameter, match="positive radius"):
             transfer_radius_overrides(bad)
-
-
-def test_hierarchy_option_takes_the_runtimes_two_orders():
-    import pytest
-    import typer
-
-    from pipeline.cli.options import decide_overrides
-
-    assert decide_overrides() == {}
-    assert decide_overrides(hierarchy="gesture_first") == {"hierarchy": "gesture_first"}
-    assert decide_overrides("none", "image_first") == {"transfer_radius": None, "hierarchy": "image_first"}
-    for bad in ("gesture-first", "image", ""):
-        with pytest.raises(typer.BadParameter, match="gesture_first"):
-            decide_overrides(hierarchy=bad)

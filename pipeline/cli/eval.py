@@ -14,7 +14,7 @@ from pathlib import Path
 import typer
 
 from membank import rerun_cli
-from pipeline.cli.options import HIERARCHY_HELP, TRANSFER_RADIUS_HELP, decide_overrides
+from pipeline.cli.options import TRANSFER_RADIUS_HELP, transfer_radius_overrides
 
 
 def register(app: typer.Typer) -> None:
@@ -51,15 +51,13 @@ def episode(
     methods: list[str] | None = typer.Option(
         None, "--method", "-m",
         help="Method(s) to run on the episode (repeat or comma-separate): full, no_pointing, no_transfer, "
-        "no_rotation, paper_rotation, paper_hierarchy, no_grasp_gesture, no_generator, robo_abc, robo_abc_object, ram, "
-        "random_point, "
+        "no_rotation, paper_rotation, no_grasp_gesture, no_generator, robo_abc, robo_abc_object, ram, random_point, "
         "oracle (reference: the true target point and intended orientation), backend:<name>. Default: full.",
     ),
     backend: str | None = typer.Option(None, "--backend", help="Default feature backend (default: the runtime's)."),
     backend_weights: list[str] | None = typer.Option(
         None, "--backend-weights", help="NAME=PATH of local model weights for a backend (repeatable)."),
     transfer_radius: str | None = typer.Option(None, "--transfer-radius", help=TRANSFER_RADIUS_HELP),
-    hierarchy: str | None = typer.Option(None, "--hierarchy", help=HIERARCHY_HELP),
     rrd: Path | None = typer.Option(None, "--rrd", help=rerun_cli.RRD_HELP),
     as_json: bool = typer.Option(False, "--json", help="Print the records as JSON lines instead of a summary."),
     rerun_args: argparse.Namespace | None = None,
@@ -83,7 +81,7 @@ def episode(
             chosen = resolve_methods(_split(methods) or ["full"])
             records = run_episode(bank, task, scene, seed, chosen, backend=backend,
                                   weights=_weights(backend_weights), rrd=files,
-                                  decide_overrides=decide_overrides(transfer_radius, hierarchy))
+                                  decide_overrides=transfer_radius_overrides(transfer_radius))
         except (FileNotFoundError, ValueError, KeyError) as exc:
             typer.echo(f"error: {exc}", err=True)
             raise typer.Exit(2) from None
@@ -138,7 +136,6 @@ def evaluate(
         "bank-size sweep: --bank-where \"hash(triplet_id) % 5 = 0\" (a fifth of the bank).",
     ),
     transfer_radius: str | None = typer.Option(None, "--transfer-radius", help=TRANSFER_RADIUS_HELP),
-    hierarchy: str | None = typer.Option(None, "--hierarchy", help=HIERARCHY_HELP),
     workers: int = typer.Option(min(2, os.cpu_count() or 1), "--workers", "-j", help="Worker processes."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show the progress bar."),
     report_only: bool = typer.Option(False, "--report-only", help="Only rewrite the report from episodes.jsonl."),
@@ -162,7 +159,7 @@ def evaluate(
                 bank=bank, out=out, episodes=episodes, seed=seed, split=split, tasks=_split(tasks) or None,
                 scenes=_split(scenes) or None, methods=_split(methods) or None, backend=backend,
                 weights=_weights(backend_weights), workers=workers, progress=progress, bank_where=bank_where,
-                embedder=embedder, decide_overrides=decide_overrides(transfer_radius, hierarchy),
+                embedder=embedder, decide_overrides=transfer_radius_overrides(transfer_radius),
             )
             run_eval(options)
     except (FileNotFoundError, ValueError, KeyError) as exc:

@@ -11,7 +11,7 @@ from pathlib import Path
 import typer
 
 from membank import rerun_cli
-from pipeline.cli.options import HIERARCHY_HELP, TRANSFER_RADIUS_HELP, decide_overrides
+from pipeline.cli.options import TRANSFER_RADIUS_HELP, transfer_radius_overrides
 
 calibrate_app = typer.Typer(
     name="calibrate",
@@ -74,7 +74,7 @@ def grasp(
         None, "--candidates/--direct",
         help="Choose among generated grasp candidates (default), or pose the grasp directly from C^T and R_h.",
     ),
-    top_k: int | None = typer.Option(None, help="K of the first retrieval stage (default 5; see --hierarchy)."),
+    top_k: int | None = typer.Option(None, help="Gesture retrieval top-K (default 5)."),
     retrieval: str | None = typer.Option(
         None,
         help="'gesture' (default: hierarchical, the paper), 'image' (Robo-ABC style) or 'category' "
@@ -97,7 +97,6 @@ def grasp(
         "keypoints' own line, e.g. for exact keypoints from motion capture).",
     ),
     transfer_radius: str | None = typer.Option(None, "--transfer-radius", help=TRANSFER_RADIUS_HELP),
-    hierarchy: str | None = typer.Option(None, "--hierarchy", help=HIERARCHY_HELP),
     out: Path = typer.Option(Path("grasp.json"), "--out", help="Where to write the result."),
     rrd: Path | None = typer.Option(None, "--rrd", help=rerun_cli.RRD_HELP),
     rerun_args: argparse.Namespace | None = None,
@@ -128,7 +127,7 @@ def grasp(
         detector=detector, hand_side=hand_side, backend=backend, candidates=candidates, top_k=top_k,
         retrieval=retrieval, category=category, where=where, weights=pairs, device=device,
         roi_size=roi_size, epsilon=epsilon, finger_axis=finger_axis, out=out, rerun=sink,
-        decide_overrides=decide_overrides(transfer_radius, hierarchy),
+        decide_overrides=transfer_radius_overrides(transfer_radius),
     )
     try:
         summary = run_grasp(options)

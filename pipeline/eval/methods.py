@@ -1,8 +1,7 @@
 """The evaluated methods and how each decides on a prepared episode.
 
 - **Methods** (:data:`METHODS`): the full pipeline, the paper's Table II ablations (w/o pointing, w/o
-  affordance transfer, w/o rotation mapping, w/o grasp gesture, w/o grasp generator), the full pipeline
-  with the paper's own choices where the runtime's differ (R_h in eq. 4; the gesture's top-K first), one row per extra
+  affordance transfer, w/o rotation mapping, w/o grasp gesture, w/o grasp generator), one row per extra
   feature backend, and the Table I baselines that can be made honest offline: Robo-ABC-style (image
   retrieval only, no gesture), RAM-style (category filter from the task's phrase, then image retrieval),
   a random point in the pointed region; Robo-ABC as the paper ran it for its Table I (the target object given,
@@ -14,8 +13,7 @@
   the runtime sensed them. Methods that differ only in the selection share the episode's
   :func:`pipeline.decide.propose` (the decisions are the same as alone, the time is spent once). Its
   :class:`MethodDecision` carries the stages of the funnel the decision itself reaches (the pointed
-  target on the intended object; the first retrieval stage's top-K, the K the second stage chooses among,
-  holding a triplet of the target's category and part;
+  target on the intended object; the gesture top-K holding a triplet of the target's category and part;
   the chosen source of that category and part); :func:`pipeline.eval.episode.score` adds contact,
   execution and success.
 
@@ -49,15 +47,14 @@ class Method:
         group: 'ablation' (the paper's Table II rows incl. the full pipeline), 'backend', 'baseline', or
             'reference' (the oracle: what execution allows when the decision is perfect).
         pointing, grasp_gesture, transfer, rotation, generator: stage switches.
-        retrieval: 'gesture' (hierarchical: image and gesture, in the order of ``hierarchy``), 'image' (image
-            only, Robo-ABC), 'category' (category filter then image, RAM), 'random' (random point in the
-            pointed region), or 'oracle' (the true target point and intended orientation).
+        retrieval: 'gesture' (hierarchical: gesture top-K then image), 'image' (image only, Robo-ABC),
+            'category' (category filter then image, RAM), 'random' (random point in the pointed region), or
+            'oracle' (the true target point and intended orientation).
         backend: feature backend; None = the run's default.
         tta, fuse: transfer options (Robo-ABC: 8-way test-time augmentation, points averaged).
         whole_object: transfer over the whole pointed object, not near the pointed point
             (:attr:`pipeline.decide.DecideConfig.transfer_radius` None): the pointing only picks the object.
         rotation_mapping: how the grasp gesture ranks candidates ('closing' | 'paper'); None = the runtime's.
-        hierarchy: the order of the retrieval stages ('image_first' | 'gesture_first'); None = the runtime's.
     """
 
     name: str
@@ -74,7 +71,6 @@ class Method:
     fuse: str | None = None
     whole_object: bool = False
     rotation_mapping: str | None = None
-    hierarchy: str | None = None
 
 
 METHODS: dict[str, Method] = {
@@ -85,8 +81,6 @@ METHODS: dict[str, Method] = {
         Method("no_transfer", "w/o affordance transfer", "ablation", transfer=False),
         Method("no_rotation", "w/o rotation mapping", "ablation", rotation=False),
         Method("paper_rotation", "Full pipeline, the paper's R_h in eq. 4", "ablation", rotation_mapping="paper"),
-        Method("paper_hierarchy", "Full pipeline, the paper's order (gesture top-K, then image)", "ablation",
-               hierarchy="gesture_first"),
         Method("no_grasp_gesture", "w/o grasp gesture", "ablation", grasp_gesture=False, rotation=False),
         Method("no_generator", "w/o grasp generator", "ablation", generator=False),
         Method("robo_abc", "Robo-ABC-style (image retrieval only)", "baseline", grasp_gesture=False,
@@ -278,8 +272,6 @@ class Runtime:
             settings["transfer_radius"] = None
         if method.rotation_mapping:
             settings["rotation_mapping"] = method.rotation_mapping
-        if method.hierarchy:
-            settings["hierarchy"] = method.hierarchy
         return DecideConfig(**{**self.decide_overrides, **settings})
 
     def _pipeline(self, prep: PreparedEpisode, method) -> MethodDecision:

@@ -7,9 +7,8 @@
   (:mod:`pipeline.metrics`). Each paired row states the half-width of its interval.
 - **Funnel** (per suite and method, counts over its episodes): ``target_on_object`` (the pointed target,
   or without pointing the object the decision singled out, on the intended object), ``topk_has_part``
-  (the first retrieval stage's top-K, which the second chooses among, holds a triplet of the target's
-  category and part), ``source_matches_part`` (the transferred source is of that category and part),
-  ``contact_on_part`` (C^T on the intended part),
+  (the gesture top-K holds a triplet of the target's category and part), ``source_matches_part`` (the
+  transferred source is of that category and part), ``contact_on_part`` (C^T on the intended part),
   ``executed`` (the arm carried the grasp out: reachable, no collision first), ``success``. A stage the
   method does not have is null.
 - **Target picks without pointing**: how often "w/o pointing" singles out the target, against chance

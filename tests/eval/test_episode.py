@@ -139,7 +139,6 @@ def test_methods_map_onto_decide_configs(tiny_bank):
     unseen = rt.decide_config(SimpleNamespace(task=tasks["pan.handle"], candidate_seed=0), METHODS["ram"])
     assert unseen.retrieval == "image" and unseen.category is None
     assert by["full"].rotation_mapping == "closing" and by["paper_rotation"].rotation_mapping == "paper"
-    assert by["full"].hierarchy == "image_first" and by["paper_hierarchy"].hierarchy == "gesture_first"
     assert by["backend:clip"].embedder_name == "clip" and by["full"].embedder_name == "offline"
     # The paper ranks with CLIP whatever transfers: one ranking embedder for every row.
     ranked = Runtime(tiny_bank, weights={"clip": "/models/clip", "dift": "/models/sd"}, embedder="clip")

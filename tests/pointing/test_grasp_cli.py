@@ -225,21 +225,3 @@ def test_transfer_radius_keeps_the_contact_near_the_pointed_point(bank, capture,
     res = invoke(*base, "--transfer-radius", "wide", "--out", tmp_path / "bad.json")
     assert res.exit_code == 2 and "expected a positive radius" in " ".join(res.output.replace("│", " ").split())
     assert not (tmp_path / "bad.json").exists()
-
-
-def test_hierarchy_orders_the_retrieved_by_the_last_stage(bank, capture, tmp_path, invoke):
-    d = capture["dir"]
-    base = ["grasp", "--bank", bank, "--color", d / "color.png", "--depth", d / "depth.png",
-            "--intrinsics", d / "K.json", "--pointing", d / "pointing.json", "--gesture", d / "gesture.json",
-            "--direct", "--top-k", "3"]
-    last_stage = {"image_first": "gesture_score", "gesture_first": "image_score"}
-    for hierarchy, key in last_stage.items():
-        out = tmp_path / f"{hierarchy}.json"
-        res = invoke(*base, "--hierarchy", hierarchy, "--out", out)
-        assert res.exit_code == 0, res.output
-        report = json.loads(out.read_text())
-        assert report["hierarchy"] == hierarchy and len(report["retrieved"]) == 3
-        scores = [r[key] for r in report["retrieved"]]
-        assert scores == sorted(scores, reverse=True) and report["source_id"] == report["retrieved"][0]["triplet_id"]
-    res = invoke(*base, "--hierarchy", "image", "--out", tmp_path / "bad.json")
-    assert res.exit_code == 2 and "--hierarchy" in res.output and not (tmp_path / "bad.json").exists()

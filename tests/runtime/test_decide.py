@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from pipeline.candidates import CandidateConfig
-from pipeline.decide import VIEW_ALIGNED, DecideConfig, choose_grasp, decide, memory_for, proposal_key, propose
+from pipeline.decide import VIEW_ALIGNED, DecideConfig, choose_grasp, decide, proposal_key, propose
 from pipeline.grasp import closing_deviation, frobenius_deviation
 from pipeline.retrieval import Memory, entries_from_table
 from pipeline.rotation import hand_closing, hand_rotation
@@ -47,12 +47,10 @@ def _task_of(bank, ids):
 def test_full_pipeline(bank, episode):
     cfg = DecideConfig(candidate_config=LIGHT, top_k=3)
     d = decide(episode.observation, episode.pointing, episode.grasp, bank, cfg)
-    # The image's top-3 (a hammer among others), ordered by the power gesture: the hammer's handle first.
-    image_only = propose(episode.observation, episode.pointing, None, bank, DecideConfig(generator=False))
-    assert set(d.retrieved_ids) == set(image_only.retrieved_ids[:3])
+    # power gesture → power-grasp triplets (hammer handles, mirrored left-hand mug bodies) → a hammer image
     tasks = _task_of(bank, d.retrieved_ids)
-    assert tasks[0] == "hammer.handle" and d.source_id == d.retrieved_ids[0]
-    assert len(d.gesture_scores) == 3 and d.gesture_scores == sorted(d.gesture_scores, reverse=True)
+    assert tasks[0] == "hammer.handle" and set(tasks) <= {"hammer.handle", "mug.body"}
+    assert len(d.retrieved_ids) == 3 and len(d.gesture_scores) == 3
     u, v = np.round(d.contact_pixel).astype(int)
     assert episode.part_mask[v, u]  # C^T lands on the handle the person meant
     np.testing.assert_allclose(d.R_h, hand_rotation(episode.grasp.keypoints_3d, episode.grasp.side))
@@ -69,19 +67,6 @@ def test_full_pipeline(bank, episode):
     x0, y0, x1, y1 = d.roi_box
     assert x0 <= d.transferred_points[:, 0].min() and d.transferred_points[:, 0].max() < x1
     assert d.roi_mask[v - y0, u - x0]  # C^T is on the target object found under the pointed pixel
-
-
-def test_the_papers_hierarchy_takes_the_gestures_top_k_first(bank, episode):
-    cfg = DecideConfig(hierarchy="gesture_first", top_k=3, generator=False)
-    d = decide(episode.observation, episode.pointing, episode.grasp, bank, cfg)
-    # power gesture → power-grasp triplets (hammer handles, mirrored left-hand mug bodies) → a hammer image
-    top, _ = memory_for(bank).index.topk(episode.grasp.keypoints_3d, episode.grasp.side, 3)
-    assert set(d.retrieved_ids) == set(top)
-    tasks = _task_of(bank, d.retrieved_ids)
-    assert tasks[0] == "hammer.handle" and set(tasks) <= {"hammer.handle", "mug.body"}
-    assert d.image_scores == sorted(d.image_scores, reverse=True) and len(d.gesture_scores) == 3
-    with pytest.raises(ValueError, match="hierarchy"):
-        DecideConfig(hierarchy="image")
 
 
 def test_selection_variants_share_one_proposal(bank, episode):

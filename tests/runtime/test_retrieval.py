@@ -45,11 +45,6 @@ def test_topk_equals_brute_force_on_10k(bank_hands, mirror_on):
         np.testing.assert_allclose(got_scores, ref, atol=1e-5)
         if not mirror_on:
             assert all(sides[int(i[1:])] == side for i in got_ids)
-        # Unranked, every gesture the query is compared with: the same cosines.
-        all_ids, all_scores = index.similarities(q, side)
-        assert sorted(all_ids) == [ids[i] for i in range(N) if mirror_on or sides[i] == side]
-        score_of = dict(zip(all_ids, all_scores, strict=True))
-        np.testing.assert_allclose([score_of[ids[i]] for i in order], ref, atol=1e-5)
 
 
 def test_rigid_motion_and_scale_retrieve_itself_first(bank_hands):
@@ -92,8 +87,6 @@ def test_index_errors():
     assert len(got) == 3 and got[0] == "b"
     with pytest.raises(ValueError, match="k must"):
         index.topk(hands[1], "right", k=0)
-    with pytest.raises(ValueError, match="hand side"):
-        index.similarities(hands[1], "up")
 
 
 def test_index_from_a_bank_pushes_filters_to_duckdb_and_skips_rejected(tmp_path):
